@@ -1,0 +1,1 @@
+"""State estimation: the estimator interface and the paper's EKF (CTRA)."""

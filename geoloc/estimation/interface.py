@@ -1,0 +1,171 @@
+"""The estimator interface shared by the EKF (geoloc.estimation.ekf) and the GTSAM smoothers (factors/).
+
+An estimator is advanced through *epochs*: times at which the caller wants a state (every measurement time,
+and any other time such as ground-truth frames or held-out epochs). Between epochs it integrates the IMU.
+
+    est.initialize(t0_s, initial)          # first state
+    est.add_imu(samples)                   # IMU samples, any chunking, time-ordered
+    state = est.predict(t_s)               # IMU-propagated state at t_s, nothing changed (centres a search)
+    state = est.step(t_s, measurement)     # new epoch at t_s, measurement optional; returns the causal state
+    traj = est.causal_trajectory()         # what was known at each epoch when it happened
+    traj = est.final_trajectory()          # smoothed over all epochs (== causal for filters)
+
+``run_estimator`` drives any estimator over a drive's IMU and measurements in time order.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from geoloc.geometry import xy_yaw_of_T
+from geoloc.types import ImuSamples, PoseMeasurement
+
+__all__ = ["InitialState", "StateEstimate", "Trajectory", "Estimator", "run_estimator", "epoch_times"]
+
+
+@dataclass(frozen=True, eq=False)
+class InitialState:
+    """What is known at the start.
+
+    Attributes:
+        T_world_body: initial pose, shape (4, 4).
+        cov_xy_yaw: its (x_m, y_m, yaw_rad) covariance, shape (3, 3).
+        velocity_world_mps: initial velocity in the world frame, shape (3,), or None when unknown.
+        velocity_sigma_mps: sigma of the initial velocity (large when it is unknown).
+    """
+
+    T_world_body: np.ndarray
+    cov_xy_yaw: np.ndarray
+    velocity_world_mps: np.ndarray | None = None
+    velocity_sigma_mps: float = 10.0
+
+
+@dataclass(frozen=True, eq=False)
+class StateEstimate:
+    """An estimate at one time.
+
+    Attributes:
+        t_s: time, seconds.
+        T_world_body: shape (4, 4).
+        cov_xy_yaw: covariance of (x_m, y_m, yaw_rad), shape (3, 3).
+        velocity_world_mps: shape (3,).
+    """
+
+    t_s: float
+    T_world_body: np.ndarray
+    cov_xy_yaw: np.ndarray
+    velocity_world_mps: np.ndarray
+
+    @property
+    def xy_yaw(self) -> np.ndarray:
+        """(x_m, y_m, yaw_rad), shape (3,)."""
+        return xy_yaw_of_T(self.T_world_body)
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """Estimates over time.
+
+    Attributes:
+        t_s: shape (N,).
+        T_world_body: shape (N, 4, 4).
+        cov_xy_yaw: shape (N, 3, 3).
+        label: estimator name, e.g. ``ekf``.
+    """
+
+    t_s: np.ndarray
+    T_world_body: np.ndarray
+    cov_xy_yaw: np.ndarray
+    label: str = ""
+
+    @staticmethod
+    def from_states(states: Sequence[StateEstimate], label: str = "") -> Trajectory:
+        if not states:
+            return Trajectory(np.zeros(0), np.zeros((0, 4, 4)), np.zeros((0, 3, 3)), label)
+        return Trajectory(
+            np.array([s.t_s for s in states]),
+            np.stack([s.T_world_body for s in states]),
+            np.stack([s.cov_xy_yaw for s in states]),
+            label,
+        )
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    @property
+    def xy_yaw(self) -> np.ndarray:
+        """(x_m, y_m, yaw_rad) per epoch, shape (N, 3)."""
+        return xy_yaw_of_T(self.T_world_body)
+
+
+class Estimator(abc.ABC):
+    """Base class of every estimator; see the module docstring for the call sequence."""
+
+    #: short name used in outputs (``ekf``, ``isam2``, ``batch``, ``imu_only``)
+    name: str = "estimator"
+
+    @abc.abstractmethod
+    def initialize(self, t0_s: float, initial: InitialState) -> None: ...
+
+    @abc.abstractmethod
+    def add_imu(self, samples: ImuSamples) -> None: ...
+
+    @abc.abstractmethod
+    def predict(self, t_s: float) -> StateEstimate: ...
+
+    @abc.abstractmethod
+    def step(self, t_s: float, measurement: PoseMeasurement | None = None) -> StateEstimate: ...
+
+    @abc.abstractmethod
+    def causal_trajectory(self) -> Trajectory: ...
+
+    def final_trajectory(self) -> Trajectory:
+        """The final estimate over all epochs; filters return the causal trajectory."""
+        return self.causal_trajectory()
+
+
+def epoch_times(measurements: Sequence[PoseMeasurement], extra_t_s: np.ndarray | None = None) -> np.ndarray:
+    """Sorted unique epoch times: every measurement time plus ``extra_t_s`` (e.g. evaluation times)."""
+    t = np.array([m.t_s for m in measurements], dtype=np.float64)
+    if extra_t_s is not None:
+        t = np.concatenate([t, np.asarray(extra_t_s, np.float64)])
+    return np.unique(t)
+
+
+def run_estimator(
+    estimator: Estimator,
+    imu: ImuSamples,
+    measurements: Sequence[PoseMeasurement],
+    initial: InitialState,
+    t0_s: float,
+    extra_epochs_t_s: np.ndarray | None = None,
+    progress: bool = False,
+) -> tuple[Trajectory, Trajectory]:
+    """Feeds IMU and measurements to ``estimator`` in time order.
+
+    Epochs are every measurement time and every ``extra_epochs_t_s`` after ``t0_s``; IMU samples are handed
+    over up to each epoch before it is stepped, so the estimator is causal by construction.
+
+    Returns:
+        (causal trajectory, final trajectory).
+    """
+    from tqdm import tqdm
+
+    by_time: dict[float, PoseMeasurement] = {}
+    for m in measurements:
+        by_time[float(m.t_s)] = m
+    epochs = epoch_times(measurements, extra_epochs_t_s)
+    epochs = epochs[epochs > t0_s]
+    estimator.initialize(t0_s, initial)
+    j = int(np.searchsorted(imu.t_s, t0_s, side="left"))
+    for t in tqdm(epochs, desc=estimator.name, unit="epoch", disable=not progress, leave=False):
+        k = int(np.searchsorted(imu.t_s, t, side="right"))
+        if k > j:
+            estimator.add_imu(ImuSamples(imu.t_s[j:k], imu.accel_mps2[j:k], imu.gyro_radps[j:k]))
+            j = k
+        estimator.step(float(t), by_time.get(float(t)))
+    return estimator.causal_trajectory(), estimator.final_trajectory()

@@ -1,0 +1,363 @@
+"""The drive model: frozen dataclasses for calibration, sensor data, poses, measurements and drives.
+
+Frames and notation are those of docs/CONVENTIONS.md. Arrays inside these dataclasses are treated as immutable
+(they are made read-only on construction); equality is by identity (``eq=False``), since element-wise array
+comparison has no single truth value.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from geoloc.geo import GeoAnchor
+from geoloc.geometry import xy_yaw_of_T
+
+__all__ = [
+    "PinholeIntrinsics",
+    "MeiIntrinsics",
+    "Camera",
+    "Rig",
+    "LidarScan",
+    "ImuSamples",
+    "PoseSeries",
+    "PoseMeasurement",
+    "Frame",
+    "Drive",
+]
+
+
+def _frozen_array(a, dtype, shape_tail: tuple[int, ...], name: str) -> np.ndarray:
+    arr = np.array(a, dtype=dtype, copy=True)
+    if arr.ndim != 1 + len(shape_tail) or arr.shape[1:] != shape_tail:
+        raise ValueError(f"{name}: expected shape (N, {', '.join(map(str, shape_tail))}), got {arr.shape}")
+    arr.setflags(write=False)
+    return arr
+
+
+# ---------------------------------------------------------------- cameras
+
+
+@dataclass(frozen=True)
+class PinholeIntrinsics:
+    """Pinhole camera (rectified images). Pixels: u right, v down, integer coordinates at pixel centres."""
+
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+    width_px: int
+    height_px: int
+
+    @property
+    def K(self) -> np.ndarray:
+        """The 3x3 camera matrix."""
+        return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]])
+
+    def project(self, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Projects points of the camera frame (x right, y down, z forward).
+
+        Args:
+            points_cam: shape (N, 3).
+
+        Returns:
+            uv: shape (N, 2) float64 pixel coordinates; valid: shape (N,) bool, in front (z > 0.1 m) and inside.
+        """
+        p = np.asarray(points_cam, np.float64)
+        z = p[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = np.stack([self.fx_px * p[:, 0] / z + self.cx_px, self.fy_px * p[:, 1] / z + self.cy_px], axis=1)
+        valid = (z > 0.1) & _inside(uv, self.width_px, self.height_px)
+        return uv, valid
+
+
+@dataclass(frozen=True)
+class MeiIntrinsics:
+    """Unified omnidirectional (MEI) model of KITTI-360's fisheye cameras (image_02.yaml, image_03.yaml).
+
+    A point p = (x, y, z) of the camera frame is put on the unit sphere, shifted by ``xi`` along z, projected,
+    distorted radially (k1, k2) and tangentially (p1, p2), then mapped by (gamma1, gamma2, u0, v0).
+    """
+
+    xi: float
+    k1: float
+    k2: float
+    p1: float
+    p2: float
+    gamma1_px: float
+    gamma2_px: float
+    u0_px: float
+    v0_px: float
+    width_px: int
+    height_px: int
+
+    def project(self, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Projects points of the camera frame; see :meth:`PinholeIntrinsics.project` for shapes.
+
+        A point is valid when it is inside the image and in the hemisphere the lens sees (z > 0).
+        """
+        p = np.asarray(points_cam, np.float64)
+        norm = np.linalg.norm(p, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xs, ys, zs = (p / norm[:, None]).T
+            denom = zs + self.xi
+            x, y = xs / denom, ys / denom
+            r2 = x * x + y * y
+            radial = 1.0 + self.k1 * r2 + self.k2 * r2 * r2
+            xd = x * radial + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x)
+            yd = y * radial + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y
+            uv = np.stack([self.gamma1_px * xd + self.u0_px, self.gamma2_px * yd + self.v0_px], axis=1)
+        valid = (norm > 0.1) & (zs > 0.0) & _inside(uv, self.width_px, self.height_px)
+        return uv, valid
+
+
+def _inside(uv: np.ndarray, width_px: int, height_px: int) -> np.ndarray:
+    u, v = uv[:, 0], uv[:, 1]
+    with np.errstate(invalid="ignore"):
+        return (
+            np.isfinite(u) & np.isfinite(v) & (u >= -0.5) & (u < width_px - 0.5) & (v >= -0.5) & (v < height_px - 0.5)
+        )
+
+
+Intrinsics = PinholeIntrinsics | MeiIntrinsics
+
+
+@dataclass(frozen=True, eq=False)
+class Camera:
+    """A camera of the rig.
+
+    Attributes:
+        name: e.g. ``cam_0`` (KITTI-360 image_00), ``cam_2`` (first fisheye).
+        intrinsics: pinhole or MEI.
+        T_body_cam: camera frame (x right, y down, z forward) to body, shape (4, 4).
+    """
+
+    name: str
+    intrinsics: Intrinsics
+    T_body_cam: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Rig:
+    """Sensor extrinsics of a vehicle. All transforms shape (4, 4), into the body frame (x fwd, y left, z up)."""
+
+    cameras: tuple[Camera, ...]
+    T_body_lidar: np.ndarray
+    T_body_imu: np.ndarray
+
+    def camera(self, name: str) -> Camera:
+        for cam in self.cameras:
+            if cam.name == name:
+                return cam
+        raise KeyError(f"rig has no camera {name!r}; it has {[c.name for c in self.cameras]}")
+
+
+# ---------------------------------------------------------------- sensor data
+
+
+@dataclass(frozen=True, eq=False)
+class LidarScan:
+    """One lidar sweep.
+
+    Attributes:
+        points_lidar: shape (N, 3) float32, metres in the lidar frame.
+        intensity: shape (N,) float32 (reflectance in [0, 1] for KITTI).
+        t_s: timestamp of the sweep, seconds.
+    """
+
+    points_lidar: np.ndarray
+    intensity: np.ndarray
+    t_s: float
+
+    def __post_init__(self):
+        pts = _frozen_array(self.points_lidar, np.float32, (3,), "LidarScan.points_lidar")
+        inten = np.array(self.intensity, dtype=np.float32, copy=True).reshape(-1)
+        if inten.shape[0] != pts.shape[0]:
+            raise ValueError(f"LidarScan.intensity: {inten.shape[0]} values for {pts.shape[0]} points")
+        inten.setflags(write=False)
+        object.__setattr__(self, "points_lidar", pts)
+        object.__setattr__(self, "intensity", inten)
+
+
+@dataclass(frozen=True, eq=False)
+class ImuSamples:
+    """A time series of IMU samples in the IMU frame.
+
+    Attributes:
+        t_s: shape (N,) float64 seconds, strictly increasing.
+        accel_mps2: specific force, shape (N, 3), m/s^2 (about +9.81 on the up axis at rest).
+        gyro_radps: angular rate, shape (N, 3), rad/s.
+    """
+
+    t_s: np.ndarray
+    accel_mps2: np.ndarray
+    gyro_radps: np.ndarray
+
+    def __post_init__(self):
+        t = np.array(self.t_s, dtype=np.float64, copy=True).reshape(-1)
+        acc = _frozen_array(self.accel_mps2, np.float64, (3,), "ImuSamples.accel_mps2")
+        gyr = _frozen_array(self.gyro_radps, np.float64, (3,), "ImuSamples.gyro_radps")
+        if not (len(t) == len(acc) == len(gyr)):
+            raise ValueError(f"ImuSamples: lengths differ (t {len(t)}, accel {len(acc)}, gyro {len(gyr)})")
+        if len(t) > 1 and not np.all(np.diff(t) > 0):
+            i = int(np.argmax(np.diff(t) <= 0))
+            raise ValueError(f"ImuSamples.t_s: not strictly increasing at sample {i + 1} ({t[i]} -> {t[i + 1]})")
+        t.setflags(write=False)
+        object.__setattr__(self, "t_s", t)
+        object.__setattr__(self, "accel_mps2", acc)
+        object.__setattr__(self, "gyro_radps", gyr)
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def slice_time(self, t0_s: float, t1_s: float) -> ImuSamples:
+        """Samples with t0_s <= t < t1_s."""
+        i0, i1 = np.searchsorted(self.t_s, [t0_s, t1_s], side="left")
+        return ImuSamples(self.t_s[i0:i1], self.accel_mps2[i0:i1], self.gyro_radps[i0:i1])
+
+
+@dataclass(frozen=True, eq=False)
+class PoseSeries:
+    """Poses over time, e.g. ground truth ``T_world_body``.
+
+    Attributes:
+        t_s: shape (N,) float64 seconds, strictly increasing.
+        T_world_body: shape (N, 4, 4) float64.
+    """
+
+    t_s: np.ndarray
+    T_world_body: np.ndarray
+
+    def __post_init__(self):
+        t = np.array(self.t_s, dtype=np.float64, copy=True).reshape(-1)
+        T = np.array(self.T_world_body, dtype=np.float64, copy=True)
+        if T.shape != (len(t), 4, 4):
+            raise ValueError(f"PoseSeries.T_world_body: expected shape ({len(t)}, 4, 4), got {T.shape}")
+        if len(t) > 1 and not np.all(np.diff(t) > 0):
+            i = int(np.argmax(np.diff(t) <= 0))
+            raise ValueError(f"PoseSeries.t_s: not strictly increasing at pose {i + 1} ({t[i]} -> {t[i + 1]})")
+        t.setflags(write=False)
+        T.setflags(write=False)
+        object.__setattr__(self, "t_s", t)
+        object.__setattr__(self, "T_world_body", T)
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    @property
+    def xy_yaw(self) -> np.ndarray:
+        """Planar poses (x_m, y_m, yaw_rad), shape (N, 3)."""
+        return xy_yaw_of_T(self.T_world_body)
+
+
+@dataclass(frozen=True, eq=False)
+class PoseMeasurement:
+    """A 2-D pose measurement in the world frame, from a registration or any other source (GPS, simulation).
+
+    Attributes:
+        t_s: time, seconds.
+        xy_m: east, north, shape (2,).
+        yaw_rad: yaw (east = 0, counter-clockwise), or None for a position-only measurement.
+        cov: covariance of (x_m, y_m, yaw_rad), shape (3, 3); or of (x_m, y_m), shape (2, 2), when position-only.
+        source: free text (``gps``, ``sim``, ``registration``...).
+    """
+
+    t_s: float
+    xy_m: np.ndarray
+    yaw_rad: float | None
+    cov: np.ndarray
+    source: str = ""
+
+    def __post_init__(self):
+        xy = np.array(self.xy_m, dtype=np.float64, copy=True).reshape(2)
+        cov = np.array(self.cov, dtype=np.float64, copy=True)
+        n = 2 if self.yaw_rad is None else 3
+        if cov.shape != (n, n):
+            raise ValueError(f"PoseMeasurement.cov: expected shape ({n}, {n}), got {cov.shape}")
+        if not (np.all(np.isfinite(xy)) and np.all(np.isfinite(cov)) and np.isfinite(self.t_s)):
+            raise ValueError(f"PoseMeasurement at t={self.t_s}: non-finite values")
+        if self.yaw_rad is not None and not np.isfinite(self.yaw_rad):
+            raise ValueError(f"PoseMeasurement at t={self.t_s}: non-finite yaw")
+        if not np.allclose(cov, cov.T, atol=1e-12 + 1e-9 * np.abs(cov).max()):
+            raise ValueError(f"PoseMeasurement at t={self.t_s}: covariance is not symmetric")
+        if np.any(np.linalg.eigvalsh(cov) <= 0):
+            raise ValueError(f"PoseMeasurement at t={self.t_s}: covariance is not positive definite")
+        xy.setflags(write=False)
+        cov.setflags(write=False)
+        object.__setattr__(self, "xy_m", xy)
+        object.__setattr__(self, "cov", cov)
+
+    @property
+    def has_yaw(self) -> bool:
+        return self.yaw_rad is not None
+
+    @property
+    def z(self) -> np.ndarray:
+        """The measurement vector: (x_m, y_m, yaw_rad) or (x_m, y_m)."""
+        return self.xy_m.copy() if self.yaw_rad is None else np.array([*self.xy_m, self.yaw_rad])
+
+
+# ---------------------------------------------------------------- frames and drives
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One synchronised capture. Images and the scan are read only when asked for.
+
+    Attributes:
+        index: frame number in the drive (KITTI file number).
+        t_s: timestamp, seconds.
+        image_paths: camera name -> image file (cameras whose file is missing are absent).
+        scan_path: lidar file, or None when missing.
+        missing: names of the sensors whose file was missing (see the readers' missing-frame policy).
+        scan_loader: reads a scan file; set by the reader that knows the format.
+    """
+
+    index: int
+    t_s: float
+    image_paths: Mapping[str, Path] = field(default_factory=dict)
+    scan_path: Path | None = None
+    missing: tuple[str, ...] = ()
+    scan_loader: Callable[[Path, float], LidarScan] | None = None
+
+    def load_image(self, camera: str) -> np.ndarray:
+        """Reads one camera's image as uint8 RGB, shape (H, W, 3), or (H, W) for grey images."""
+        from geoloc.io.images import read_image  # local import: types stay free of I/O at import time
+
+        if camera not in self.image_paths:
+            raise KeyError(f"frame {self.index}: no image for camera {camera!r} (missing: {self.missing})")
+        return read_image(self.image_paths[camera])
+
+    def load_scan(self) -> LidarScan:
+        """Reads the lidar scan."""
+        if self.scan_path is None or self.scan_loader is None:
+            raise KeyError(f"frame {self.index}: no lidar scan (missing: {self.missing})")
+        return self.scan_loader(self.scan_path, self.t_s)
+
+
+@dataclass(frozen=True, eq=False)
+class Drive:
+    """A recorded (or simulated) drive.
+
+    Attributes:
+        name: e.g. the KITTI-360 sequence name.
+        frames: synchronised captures in time order (may be empty for IMU + measurement drives).
+        imu: IMU samples in the IMU frame, or None.
+        rig: calibration, or None when unknown.
+        ground_truth: ``T_world_body`` over time, or None.
+        anchor: the geo anchor of the world frame, or None when unknown.
+        measurements: pose measurements that came with the drive (e.g. GPS), time-ordered.
+        root: folder the drive was read from.
+    """
+
+    name: str
+    frames: tuple[Frame, ...] = ()
+    imu: ImuSamples | None = None
+    rig: Rig | None = None
+    ground_truth: PoseSeries | None = None
+    anchor: GeoAnchor | None = None
+    measurements: tuple[PoseMeasurement, ...] = ()
+    root: Path | None = None

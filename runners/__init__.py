@@ -1,0 +1,1 @@
+"""Thin command-line entry points: parse config, build objects, call the library, write artifacts."""
