@@ -73,6 +73,23 @@ class PinholeIntrinsics:
         valid = (z > 0.1) & _inside(uv, self.width_px, self.height_px)
         return uv, valid
 
+    def unproject(self, uv_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Viewing rays of pixels, the inverse of :meth:`project`.
+
+        Args:
+            uv_px: pixel coordinates, shape (N, 2).
+
+        Returns:
+            rays_cam: unit vectors in the camera frame, shape (N, 3) float64; valid: shape (N,) bool, inside the
+            image.
+        """
+        uv = np.asarray(uv_px, np.float64).reshape(-1, 2)
+        rays = np.stack(
+            [(uv[:, 0] - self.cx_px) / self.fx_px, (uv[:, 1] - self.cy_px) / self.fy_px, np.ones(len(uv))], axis=1
+        )
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        return rays, _inside(uv, self.width_px, self.height_px)
+
 
 @dataclass(frozen=True)
 class MeiIntrinsics:
@@ -112,6 +129,51 @@ class MeiIntrinsics:
             uv = np.stack([self.gamma1_px * xd + self.u0_px, self.gamma2_px * yd + self.v0_px], axis=1)
         valid = (norm > 0.1) & (zs > 0.0) & _inside(uv, self.width_px, self.height_px)
         return uv, valid
+
+    def unproject(self, uv_px: np.ndarray, iterations: int = 20) -> tuple[np.ndarray, np.ndarray]:
+        """Viewing rays of pixels, the inverse of :meth:`project`.
+
+        The distortion is inverted by Newton's method on the normalised plane, the undistorted point is lifted
+        onto the unit sphere (the inverse of the ``xi`` shift). A pixel is valid when it is inside the image,
+        its ray is in the hemisphere :meth:`project` accepts (z > 0) and projecting the ray returns the pixel
+        within 1e-3 px (pixels outside the lens circle fail this).
+
+        Args:
+            uv_px: pixel coordinates, shape (N, 2).
+            iterations: Newton steps.
+
+        Returns:
+            rays_cam: unit vectors in the camera frame, shape (N, 3) float64 (NaN where invalid); valid: (N,) bool.
+        """
+        uv = np.asarray(uv_px, np.float64).reshape(-1, 2)
+        xd = (uv[:, 0] - self.u0_px) / self.gamma1_px
+        yd = (uv[:, 1] - self.v0_px) / self.gamma2_px
+        k1, k2, p1, p2 = self.k1, self.k2, self.p1, self.p2
+        x, y = xd.copy(), yd.copy()
+        with np.errstate(over="ignore", invalid="ignore"):
+            for _ in range(iterations):
+                r2 = x * x + y * y
+                radial = 1.0 + k1 * r2 + k2 * r2 * r2
+                dradial = 2.0 * k1 + 4.0 * k2 * r2  # d(radial)/d(r2) * 2
+                fx = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd
+                fy = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd
+                j11 = radial + x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
+                j12 = x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
+                j21 = x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
+                j22 = radial + y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+                det = j11 * j22 - j12 * j21
+                x = x - (j22 * fx - j12 * fy) / det
+                y = y - (-j21 * fx + j11 * fy) / det
+            r2 = x * x + y * y
+            disc = 1.0 + (1.0 - self.xi * self.xi) * r2
+            factor = (self.xi + np.sqrt(disc)) / (1.0 + r2)
+            rays = np.stack([factor * x, factor * y, factor - self.xi], axis=1)
+            rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        ok = np.all(np.isfinite(rays), axis=1) & (disc >= 0.0) & _inside(uv, self.width_px, self.height_px)
+        back, front = self.project(np.where(ok[:, None], rays, 1.0))
+        ok &= front & (np.linalg.norm(back - uv, axis=1) < 1e-3)
+        rays[~ok] = np.nan
+        return rays, ok
 
 
 def _inside(uv: np.ndarray, width_px: int, height_px: int) -> np.ndarray:

@@ -1,0 +1,362 @@
+"""Lidar and camera simulation by ray casting a simulated world.
+
+- Lidar: a spinning multi-beam scanner (default like KITTI's Velodyne HDL-64E: 64 beams from +2 to -24.8 degrees,
+  360 degrees, 120 m), with range noise, dropouts, intensity from the surface reflectance and the angle of
+  incidence, and optionally the vehicle's motion within the sweep. Points are in the lidar frame at their firing
+  time (raw, not de-skewed), ordered by column (azimuth) then beam, as in KITTI's ``.bin`` files.
+- Cameras: one ray per pixel centre (``Intrinsics.unproject``: pinhole and MEI fisheye), shaded from the hit's
+  albedo and normal by a sun and a sky (optional cast shadows), sky colour for misses, distance haze, then a
+  camera response: white balance per drive, exposure varying smoothly over time, gamma, sensor noise. Each render
+  also gives a depth image (distance along the camera's z axis; 0 where there is no surface).
+
+Rays are cast by ``world.raycast`` (geoloc.sim.world); nothing here knows how the world is built.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from geoloc.types import Camera, LidarScan, Rig
+
+__all__ = [
+    "LidarConfig",
+    "CameraConfig",
+    "SensorConfig",
+    "CameraResponse",
+    "CameraRender",
+    "SensorFrame",
+    "RayCaster",
+    "lidar_beam_directions",
+    "SensorSimulator",
+]
+
+
+class RayCaster(Protocol):
+    """What the sensors need from a world (geoloc.sim.world.World provides it)."""
+
+    def raycast(self, origins_world: np.ndarray, dirs_world: np.ndarray, max_range_m: float, t_s=None): ...
+
+
+@dataclass
+class LidarConfig:
+    """Spinning multi-beam lidar.
+
+    Attributes:
+        n_beams: lasers, evenly spaced in elevation from ``elevation_max_deg`` down to ``elevation_min_deg``.
+        n_azimuth: columns per revolution (the HDL-64E fires about 2000 per turn at 10 Hz; the default halves it
+            for simulation speed).
+        max_range_m, min_range_m: returns outside are dropped.
+        range_sigma_m: white range noise.
+        dropout_prob: probability that a return is lost regardless of range.
+        far_dropout_prob: extra loss probability for a black surface at ``max_range_m`` (scales with
+            (1 - reflectance) * (range / max_range)^2).
+        intensity_sigma: noise of the intensity in [0, 1].
+        motion_in_sweep: cast each column from the pose at its firing time (needs the per-column poses).
+        sweep_period_s: one revolution; the column facing forward fires at the frame timestamp.
+    """
+
+    n_beams: int = 64
+    elevation_max_deg: float = 2.0
+    elevation_min_deg: float = -24.8
+    n_azimuth: int = 1024
+    max_range_m: float = 120.0
+    min_range_m: float = 1.5
+    range_sigma_m: float = 0.02
+    dropout_prob: float = 0.02
+    far_dropout_prob: float = 0.3
+    intensity_sigma: float = 0.02
+    motion_in_sweep: bool = True
+    sweep_period_s: float = 0.1
+
+
+@dataclass
+class CameraConfig:
+    """Shading and camera response.
+
+    Attributes:
+        sun_azimuth_deg: yaw of the sun (east = 0, counter-clockwise), used when the world names no sun.
+        sun_elevation_deg: elevation of the sun above the horizon, same condition.
+        sun_rgb, ambient_rgb: linear radiance of the sun (on a surface facing it) and of the sky light.
+        sky_horizon_rgb, sky_zenith_rgb: linear sky colours.
+        haze_distance_m: distance at which 63 % of a surface's colour is replaced by the horizon colour.
+        shadows: cast a second ray towards the sun from every lit surface (about twice the ray casting).
+        white_balance_sigma: log-normal spread of the per-drive gains of each colour channel.
+        exposure_sigma: log-normal spread of the per-drive exposure.
+        exposure_frame_sigma: spread of the smooth exposure variation over time (periods of 7 to 40 s).
+        noise_sigma: sensor noise in [0, 1] units, before quantisation.
+        gamma: display gamma.
+    """
+
+    sun_azimuth_deg: float = 135.0
+    sun_elevation_deg: float = 40.0
+    sun_rgb: list[float] = field(default_factory=lambda: [1.05, 1.0, 0.92])
+    ambient_rgb: list[float] = field(default_factory=lambda: [0.33, 0.36, 0.42])
+    sky_horizon_rgb: list[float] = field(default_factory=lambda: [0.72, 0.80, 0.90])
+    sky_zenith_rgb: list[float] = field(default_factory=lambda: [0.22, 0.38, 0.70])
+    haze_distance_m: float = 900.0
+    shadows: bool = True
+    white_balance_sigma: float = 0.06
+    exposure_sigma: float = 0.15
+    exposure_frame_sigma: float = 0.08
+    noise_sigma: float = 0.01
+    gamma: float = 2.2
+
+
+@dataclass
+class SensorConfig:
+    """Lidar and camera simulation settings."""
+
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+
+
+@dataclass(frozen=True, eq=False)
+class CameraResponse:
+    """Per-drive camera response: white balance gains and an exposure that varies smoothly over time.
+
+    Attributes:
+        wb_gains: linear gains of R, G, B, shape (3,).
+        exposure_gain: per-drive base gain.
+        frame_sigma: amplitude (in log gain) of the variation over time.
+        periods_s, phases_rad: two sinusoids that make the variation, shape (2,) each.
+    """
+
+    wb_gains: np.ndarray
+    exposure_gain: float
+    frame_sigma: float
+    periods_s: np.ndarray
+    phases_rad: np.ndarray
+
+    @staticmethod
+    def sample(cfg: CameraConfig, rng: np.random.Generator) -> CameraResponse:
+        """Draws a drive's response."""
+        return CameraResponse(
+            wb_gains=np.exp(rng.normal(0.0, cfg.white_balance_sigma, 3)),
+            exposure_gain=float(np.exp(rng.normal(0.0, cfg.exposure_sigma))),
+            frame_sigma=cfg.exposure_frame_sigma,
+            periods_s=rng.uniform(7.0, 40.0, 2),
+            phases_rad=rng.uniform(0.0, 2.0 * np.pi, 2),
+        )
+
+    def gain_at(self, t_s: float) -> np.ndarray:
+        """Linear gains of R, G, B at time ``t_s``, shape (3,)."""
+        wave = np.sin(2.0 * np.pi * t_s / self.periods_s + self.phases_rad).sum() / np.sqrt(2.0)
+        return self.wb_gains * self.exposure_gain * np.exp(self.frame_sigma * wave)
+
+
+@dataclass(frozen=True, eq=False)
+class CameraRender:
+    """One rendered camera image.
+
+    Attributes:
+        rgb: shape (H, W, 3) uint8.
+        depth_m: shape (H, W) float32, distance along the camera's z axis to the surface seen; 0 for sky and
+            pixels outside a fisheye's lens circle.
+    """
+
+    rgb: np.ndarray
+    depth_m: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class SensorFrame:
+    """All sensors of one frame: camera name -> render, and the lidar scan."""
+
+    cameras: Mapping[str, CameraRender]
+    scan: LidarScan
+
+
+def lidar_beam_directions(cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Unit firing directions of one revolution, in the lidar frame (x forward, y left, z up).
+
+    Columns start behind the sensor and turn clockwise seen from above (as the HDL-64E spins), so the forward
+    column is in the middle of the sweep.
+
+    Returns:
+        dirs_lidar: shape (n_azimuth * n_beams, 3), column-major (all beams of column 0, then column 1, ...).
+        column_time_offset_s: firing time of each column relative to the frame timestamp, shape (n_azimuth,).
+    """
+    if cfg.n_beams < 1 or cfg.n_azimuth < 1:
+        raise ValueError(f"lidar: n_beams and n_azimuth must be >= 1, got {cfg.n_beams}, {cfg.n_azimuth}")
+    if not cfg.max_range_m > cfg.min_range_m >= 0.0:
+        raise ValueError(f"lidar: need max_range_m > min_range_m >= 0, got {cfg.max_range_m}, {cfg.min_range_m}")
+    frac = (np.arange(cfg.n_azimuth) + 0.5) / cfg.n_azimuth
+    azimuth = np.pi - 2.0 * np.pi * frac
+    elevation = np.deg2rad(np.linspace(cfg.elevation_max_deg, cfg.elevation_min_deg, cfg.n_beams))
+    az, el = np.meshgrid(azimuth, elevation, indexing="ij")
+    dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1).reshape(-1, 3)
+    return dirs, (frac - 0.5) * cfg.sweep_period_s
+
+
+@dataclass(frozen=True, eq=False)
+class _CameraRays:
+    camera: Camera
+    rays_cam: np.ndarray  # (M, 3) unit rays of the valid pixels
+    pixel_index: np.ndarray  # (M,) flat pixel index of each ray
+
+
+class SensorSimulator:
+    """Renders the rig's cameras and lidar from a world.
+
+    Args:
+        world: anything with ``raycast`` (geoloc.sim.world.World); its ``sun_dir_world`` is used when present.
+        rig: the sensor rig.
+        cfg: sensor settings.
+    """
+
+    def __init__(self, world: RayCaster, rig: Rig, cfg: SensorConfig | None = None):
+        self.world = world
+        self.rig = rig
+        self.cfg = cfg or SensorConfig()
+        self._lidar_dirs, self._column_dt_s = lidar_beam_directions(self.cfg.lidar)
+        self._rays = {}
+        for cam in rig.cameras:
+            intr = cam.intrinsics
+            v, u = np.mgrid[0 : intr.height_px, 0 : intr.width_px]
+            rays, valid = intr.unproject(np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64))
+            self._rays[cam.name] = _CameraRays(cam, rays[valid], np.flatnonzero(valid))
+        c = self.cfg.camera
+        sun = getattr(world, "sun_dir_world", None)
+        if sun is None:
+            az, el = np.deg2rad(c.sun_azimuth_deg), np.deg2rad(c.sun_elevation_deg)
+            sun = [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]
+        self.sun_dir_world = np.asarray(sun, float) / np.linalg.norm(sun)
+
+    @property
+    def column_time_offsets_s(self) -> np.ndarray:
+        """Firing time of each lidar column relative to the frame timestamp, shape (n_azimuth,)."""
+        return self._column_dt_s
+
+    # ------------------------------------------------------------ lidar
+
+    def simulate_lidar(
+        self,
+        T_world_body: np.ndarray,
+        t_s: float,
+        rng: np.random.Generator,
+        T_world_body_columns: np.ndarray | None = None,
+    ) -> LidarScan:
+        """One lidar sweep.
+
+        Args:
+            T_world_body: pose at the frame timestamp, shape (4, 4).
+            t_s: frame timestamp (moving objects of the world are placed at it).
+            rng: noise source.
+            T_world_body_columns: poses at each column's firing time (``t_s + column_time_offsets_s``), shape
+                (n_azimuth, 4, 4); used when ``motion_in_sweep`` is on, else ignored.
+
+        Returns:
+            The scan, points in the lidar frame of their firing time.
+        """
+        cfg = self.cfg.lidar
+        nb = cfg.n_beams
+        T_body_lidar = self.rig.T_body_lidar
+        if cfg.motion_in_sweep and T_world_body_columns is not None:
+            if T_world_body_columns.shape != (cfg.n_azimuth, 4, 4):
+                raise ValueError(
+                    f"T_world_body_columns: expected shape ({cfg.n_azimuth}, 4, 4), got {T_world_body_columns.shape}"
+                )
+            T_wl = T_world_body_columns @ T_body_lidar
+            dirs = self._lidar_dirs.reshape(cfg.n_azimuth, nb, 3)
+            dirs_world = np.einsum("kij,kbj->kbi", T_wl[:, :3, :3], dirs).reshape(-1, 3)
+            origins = np.repeat(T_wl[:, :3, 3], nb, axis=0)
+        else:
+            T_wl = T_world_body @ T_body_lidar
+            dirs_world = self._lidar_dirs @ T_wl[:3, :3].T
+            origins = np.broadcast_to(T_wl[:3, 3], dirs_world.shape)
+        hits = self.world.raycast(origins, dirs_world, cfg.max_range_m, t_s=t_s)
+        rng_m = np.asarray(hits.range_m, np.float64)
+        refl = np.asarray(hits.reflectance, np.float64)
+        n = len(rng_m)
+        noisy = rng_m + rng.normal(0.0, cfg.range_sigma_m, n)
+        p_drop = cfg.dropout_prob + cfg.far_dropout_prob * (1.0 - np.clip(refl, 0, 1)) * np.square(
+            np.minimum(np.nan_to_num(rng_m, posinf=cfg.max_range_m), cfg.max_range_m) / cfg.max_range_m
+        )
+        u = rng.random(n)
+        keep = np.isfinite(rng_m) & (rng_m <= cfg.max_range_m) & (noisy >= cfg.min_range_m) & (u >= p_drop)
+        cos_inc = np.abs(np.einsum("ij,ij->i", np.asarray(hits.normal_world, np.float64), dirs_world))
+        intensity = np.clip(refl * (0.35 + 0.65 * cos_inc) + rng.normal(0.0, cfg.intensity_sigma, n), 0.0, 1.0)
+        points = self._lidar_dirs[keep] * noisy[keep, None]
+        return LidarScan(points.astype(np.float32), intensity[keep].astype(np.float32), float(t_s))
+
+    # ------------------------------------------------------------ cameras
+
+    def render_camera(
+        self,
+        name: str,
+        T_world_body: np.ndarray,
+        t_s: float,
+        response: CameraResponse,
+        rng: np.random.Generator,
+    ) -> CameraRender:
+        """Renders one camera of the rig.
+
+        Args:
+            name: camera name (e.g. ``cam_0``).
+            T_world_body: vehicle pose, shape (4, 4).
+            t_s: time (moving objects, exposure).
+            response: the drive's camera response.
+            rng: sensor noise source.
+        """
+        if name not in self._rays:
+            raise KeyError(f"rig has no camera {name!r}; it has {list(self._rays)}")
+        cr = self._rays[name]
+        c = self.cfg.camera
+        intr = cr.camera.intrinsics
+        h, w = intr.height_px, intr.width_px
+        T_wc = T_world_body @ cr.camera.T_body_cam
+        dirs = cr.rays_cam @ T_wc[:3, :3].T
+        origins = np.broadcast_to(T_wc[:3, 3], dirs.shape)
+        far_m = 4.0 * c.haze_distance_m
+        hits = self.world.raycast(origins, dirs, far_m, t_s=t_s)
+        rng_m = np.asarray(hits.range_m, np.float64)
+        hit = np.isfinite(rng_m) & (rng_m <= far_m)
+
+        sun = self.sun_dir_world.astype(np.float32)
+        lin = np.empty((len(dirs), 3), np.float32)
+        # sky: horizon to zenith, brighter towards the sun
+        d_sky = dirs[~hit].astype(np.float32)
+        up = np.sqrt(np.clip(d_sky[:, 2], 0.0, 1.0))[:, None]
+        horizon = np.asarray(c.sky_horizon_rgb, np.float32)
+        sky = horizon + (np.asarray(c.sky_zenith_rgb, np.float32) - horizon) * up
+        glow = np.clip(d_sky @ sun, 0.0, 1.0)[:, None] ** 32
+        lin[~hit] = sky + 0.6 * glow * np.asarray(c.sun_rgb, np.float32)
+        # surfaces: Lambertian sun (optionally shadowed) + ambient sky light, then haze
+        normal = np.asarray(hits.normal_world, np.float32)[hit]
+        albedo = np.asarray(hits.albedo_rgb, np.float32)[hit]
+        ndotl = np.clip(normal @ sun, 0.0, 1.0)
+        if c.shadows:
+            lit = ndotl > 0.0
+            p = np.asarray(hits.point_world_m, np.float64)[hit][lit] + 0.05 * normal[lit]
+            sh = self.world.raycast(p, np.broadcast_to(self.sun_dir_world, p.shape), 300.0, t_s=t_s)
+            ndotl[np.flatnonzero(lit)[np.isfinite(np.asarray(sh.range_m))]] = 0.0
+        light = np.asarray(c.ambient_rgb, np.float32) * (0.75 + 0.25 * normal[:, 2:3])
+        light = light + ndotl[:, None] * np.asarray(c.sun_rgb, np.float32)
+        fog = np.exp(-rng_m[hit] / c.haze_distance_m).astype(np.float32)[:, None]
+        lin[hit] = albedo * light * fog + horizon * (1.0 - fog)
+
+        lin *= response.gain_at(t_s).astype(np.float32)
+        lin += rng.normal(0.0, c.noise_sigma, lin.shape).astype(np.float32)
+        out = np.clip(lin, 0.0, 1.0) ** np.float32(1.0 / c.gamma)
+        rgb = np.zeros((h * w, 3), np.uint8)
+        rgb[cr.pixel_index] = np.round(out * 255.0).astype(np.uint8)
+        depth = np.zeros(h * w, np.float32)
+        depth[cr.pixel_index[hit]] = (rng_m[hit] * cr.rays_cam[hit, 2]).astype(np.float32)
+        return CameraRender(rgb.reshape(h, w, 3), depth.reshape(h, w))
+
+    def render_frame(
+        self,
+        T_world_body: np.ndarray,
+        t_s: float,
+        response: CameraResponse,
+        rng: np.random.Generator,
+        T_world_body_columns: np.ndarray | None = None,
+    ) -> SensorFrame:
+        """Every camera and the lidar at one frame; see :meth:`render_camera` and :meth:`simulate_lidar`."""
+        cams = {c.name: self.render_camera(c.name, T_world_body, t_s, response, rng) for c in self.rig.cameras}
+        scan = self.simulate_lidar(T_world_body, t_s, rng, T_world_body_columns)
+        return SensorFrame(cams, scan)
