@@ -182,7 +182,7 @@ def read_numeric_table(
         d = np.diff(table[increasing])
         if np.any(d <= 0):
             i = int(np.argmax(d <= 0)) + 1
-            t_prev, t_now = table[increasing][i - 1], table[increasing][i]
+            t_prev, t_now = float(table[increasing][i - 1]), float(table[increasing][i])
             what = "repeats" if t_now == t_prev else "goes backwards"
             raise ValueError(
                 f"{table.where(i)}: {increasing} {what} ({t_now!r} after {t_prev!r} on line "
