@@ -1,4 +1,5 @@
 import json
+import logging
 import re
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from geoloc.io.generic_csv import (
     write_imu_csv,
     write_measurements_csv,
 )
-from geoloc.types import Drive, ImuSamples, PoseMeasurement, PoseSeries
+from geoloc.types import Drive, Frame, ImuSamples, PoseMeasurement, PoseSeries
 
 IMU_HEADER = ",".join(IMU_COLUMNS)
 MEAS_HEADER = ",".join(MEASUREMENT_COLUMNS)
@@ -119,6 +120,13 @@ def test_optional_files_and_stale_files(tmp_path):
         write_generic_drive(folder, Drive(name="empty"))
 
 
+def test_frames_are_not_written_with_a_warning(tmp_path, caplog):
+    with caplog.at_level(logging.WARNING, logger="geoloc.io.generic_csv"):
+        write_generic_drive(tmp_path, Drive(name="d", frames=(Frame(0, 1.0), Frame(1, 1.1)), imu=_imu()))
+    assert "2 frames" in caplog.text and "not written" in caplog.text
+    assert read_generic_drive(tmp_path).frames == ()
+
+
 def test_failed_write_keeps_the_old_file(tmp_path):
     path = tmp_path / "measurements.csv"
     write_measurements_csv(path, _measurements())
@@ -153,6 +161,7 @@ BAD_CSV = [
     ("missing column", "imu.csv", "t_s,ax_mps2,ay_mps2,az_mps2,wx_radps,wy_radps\n", 1, r"missing wz_radps"),
     ("unknown column", "imu.csv", IMU_HEADER + ",temp_c\n", 1, r"unknown temp_c"),
     ("repeated column", "imu.csv", IMU_HEADER + ",t_s\n", 1, r"repeated t_s"),
+    ("trailing comma", "imu.csv", IMU_HEADER + ",\n", 1, r"unknown ''"),
     ("too few fields", "imu.csv", f"{IMU_HEADER}\n{IMU_ROW}\n0.1,0,0,9.8,0,0\n", 3, r"6 fields, expected 7"),
     ("too many fields", "imu.csv", f"{IMU_HEADER}\n{IMU_ROW},1\n", 2, r"8 fields, expected 7"),
     (

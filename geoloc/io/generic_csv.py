@@ -197,7 +197,7 @@ def _column_order(path: Path, line_no: int, header: list[str], columns: Sequence
     unknown = [name for name in header if name not in columns]
     if repeated or missing or unknown:
         problems = [
-            f"{label} {', '.join(names)}"
+            f"{label} {', '.join(name or repr(name) for name in names)}"
             for label, names in (("missing", missing), ("unknown", unknown), ("repeated", repeated))
             if names
         ]
