@@ -1,0 +1,104 @@
+"""``geoloc tiles``: import a georeferenced image into an XYZ tile folder, and crop a tile folder (to look at it)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+from pathlib import Path
+
+import cv2
+
+from geoloc.aerial import TileSource, import_georeferenced_image, native_zoom
+from geoloc.io.atomic import write_bytes_atomic
+from geoloc.io.images import read_image
+
+log = logging.getLogger("geoloc.tiles")
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "tiles",
+        help="aerial tile folders: import an image, crop",
+        description="Aerial imagery as a folder of XYZ Web Mercator tiles (docs/formats/tiles.md).",
+    )
+    parser.set_defaults(func=lambda args: _print_help(parser))
+    sub = parser.add_subparsers(dest="tiles_command", metavar="ACTION")
+
+    imp = sub.add_parser(
+        "import",
+        help="write a georeferenced image into a tile folder",
+        description="Write an image, given its centre, the bearing of its up direction and its metres per pixel, "
+        "into a tile folder (merging with tiles already there).",
+    )
+    imp.add_argument("image", type=Path, metavar="IMAGE", help="the image file (RGB)")
+    _add_pose_args(imp)
+    imp.add_argument("--zoom", type=int, default=None, help="tile zoom (default: the finest needed for --mpp)")
+    imp.add_argument("--format", choices=("jpg", "png"), default="jpg", help="tile format (default jpg)")
+    imp.add_argument("--attribution", default="", help="credit line of the imagery")
+    imp.add_argument("--out", type=Path, required=True, metavar="DIR", help="tile folder (created if needed)")
+    imp.set_defaults(func=_run_import)
+
+    crop = sub.add_parser(
+        "crop",
+        help="crop a tile folder to a PNG",
+        description="Crop a tile folder around a point; the bearing points up. Pixels without imagery are black.",
+    )
+    crop.add_argument("tiles", type=Path, metavar="DIR", help="tile folder")
+    _add_pose_args(crop)
+    crop.add_argument("--size-px", type=_positive_int, default=512, help="crop width and height (default 512)")
+    crop.add_argument("--out", type=Path, required=True, metavar="PNG", help="image to write")
+    crop.set_defaults(func=_run_crop)
+
+
+def _add_pose_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--lat", type=_finite, required=True, help="latitude of the centre, degrees")
+    parser.add_argument("--lon", type=_finite, required=True, help="longitude of the centre, degrees")
+    parser.add_argument("--bearing-deg", type=_finite, default=0.0, help="bearing of up, clockwise from north")
+    parser.add_argument("--mpp", type=_positive_float, default=0.5, help="metres per pixel (default 0.5)")
+
+
+def _print_help(parser: argparse.ArgumentParser) -> int:
+    parser.print_help()
+    return 2
+
+
+def _finite(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text}: must be finite")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = _finite(text)
+    if value <= 0.0:
+        raise argparse.ArgumentTypeError(f"{text}: must be > 0")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text}: must be an integer >= 1")
+    return value
+
+
+def _run_import(args: argparse.Namespace) -> int:
+    image = read_image(args.image)
+    zoom = native_zoom(args.lat, args.mpp) if args.zoom is None else args.zoom
+    layout = import_georeferenced_image(
+        image, args.lat, args.lon, args.bearing_deg, args.mpp, args.out, zoom, args.format, args.attribution
+    )
+    log.info("%s: zoom %d, tiles %s", args.out, layout.zoom, layout.bounds)
+    return 0
+
+
+def _run_crop(args: argparse.Namespace) -> int:
+    crop = TileSource(args.tiles).crop(args.lat, args.lon, args.bearing_deg, args.mpp, args.size_px)
+    ok, png = cv2.imencode(".png", cv2.cvtColor(crop.image, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise ValueError(f"{args.out}: cannot encode the crop as PNG")
+    write_bytes_atomic(args.out, png.tobytes())
+    log.info("%s: %d x %d px, %.1f %% with imagery", args.out, crop.width_px, crop.height_px, 100 * crop.valid.mean())
+    return 0
