@@ -1,0 +1,163 @@
+"""Config schemas of the GTSAM estimators (loaded by ``geoloc.config.load_config``; YAML in configs/estimators/).
+
+Sigmas of white noise are continuous-time densities, as GTSAM's preintegration expects them: accelerometer
+(m/s^2)/sqrt(Hz), gyroscope (rad/s)/sqrt(Hz), bias random walks (m/s^2)/sqrt(s) and (rad/s)/sqrt(s).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+__all__ = [
+    "ImuPreintegrationConfig",
+    "InitialPriorConfig",
+    "MeasurementFactorConfig",
+    "ConstraintConfig",
+    "GraphConfig",
+    "Isam2Config",
+    "BatchConfig",
+    "Isam2EstimatorConfig",
+    "BatchEstimatorConfig",
+]
+
+
+@dataclass
+class ImuPreintegrationConfig:
+    """IMU noise as the estimator assumes it (defaults: the KITTI OXTS RT3003 figures of gtsam's example data).
+
+    Attributes:
+        accel_sigma_mps2: accelerometer white-noise density, (m/s^2)/sqrt(Hz).
+        gyro_sigma_radps: gyroscope white-noise density, (rad/s)/sqrt(Hz).
+        accel_bias_rw_sigma_mps2: accelerometer bias random walk, (m/s^2)/sqrt(s).
+        gyro_bias_rw_sigma_radps: gyroscope bias random walk, (rad/s)/sqrt(s).
+        integration_sigma_m: GTSAM's integration uncertainty (position from velocity), m/sqrt(Hz).
+        gravity_mps2: magnitude of gravity; the world frame is z up (``MakeSharedU``).
+        max_gap_s: a gap between IMU samples longer than this is logged (and bridged by holding the last sample).
+    """
+
+    accel_sigma_mps2: float = 0.01
+    gyro_sigma_radps: float = 0.000175
+    accel_bias_rw_sigma_mps2: float = 0.000167
+    gyro_bias_rw_sigma_radps: float = 2.91e-6
+    integration_sigma_m: float = 1e-4
+    gravity_mps2: float = 9.81
+    max_gap_s: float = 0.5
+
+
+@dataclass
+class InitialPriorConfig:
+    """Priors on the first state beyond what ``InitialState`` gives (its x, y, yaw covariance and velocity sigma).
+
+    Attributes:
+        z_sigma_m: sigma of the initial height.
+        roll_pitch_sigma_rad: sigma of the initial roll and pitch (about 0 when nothing is known).
+        accel_bias_sigma_mps2: sigma of the initial accelerometer bias (around 0).
+        gyro_bias_sigma_radps: sigma of the initial gyroscope bias (around 0).
+    """
+
+    z_sigma_m: float = 1.0
+    roll_pitch_sigma_rad: float = 0.05
+    accel_bias_sigma_mps2: float = 0.1
+    gyro_bias_sigma_radps: float = 5e-3
+
+
+@dataclass
+class MeasurementFactorConfig:
+    """The registration (pose measurement) factor.
+
+    Attributes:
+        robust: ``none``, ``huber`` or ``cauchy`` (an M-estimator around the Gaussian, noiseModel.Robust).
+        robust_k: the M-estimator's threshold in whitened units (sigmas).
+        loose_sigma: sigma of the unmeasured directions (roll, pitch in rad; z in m) in the factor's tangent space.
+        cov_scale: every measurement covariance is multiplied by this (a tuning knob for miscalibrated sources).
+    """
+
+    robust: str = "none"
+    robust_k: float = 1.345
+    loose_sigma: float = 1e3
+    cov_scale: float = 1.0
+
+
+@dataclass
+class ConstraintConfig:
+    """Weak constraints for what a 2-D measurement does not observe, and the optional non-holonomic constraint.
+
+    Attributes:
+        z_sigma_m: per-epoch prior keeping the height near the initial height (0 disables it).
+        roll_pitch_sigma_rad: per-epoch prior keeping the body z axis near world up (0 disables it).
+        nonholonomic: add the no-sideways/no-vertical body velocity constraint at every epoch.
+        lateral_sigma_mps: sigma of the sideways body velocity.
+        vertical_sigma_mps: sigma of the vertical body velocity.
+    """
+
+    z_sigma_m: float = 5.0
+    roll_pitch_sigma_rad: float = 0.1
+    nonholonomic: bool = False
+    lateral_sigma_mps: float = 0.3
+    vertical_sigma_mps: float = 0.3
+
+
+@dataclass
+class GraphConfig:
+    """Everything that defines the factor graph (shared by online iSAM2 and batch smoothing)."""
+
+    imu: ImuPreintegrationConfig = field(default_factory=ImuPreintegrationConfig)
+    prior: InitialPriorConfig = field(default_factory=InitialPriorConfig)
+    measurement: MeasurementFactorConfig = field(default_factory=MeasurementFactorConfig)
+    constraints: ConstraintConfig = field(default_factory=ConstraintConfig)
+
+
+@dataclass
+class Isam2Config:
+    """The online smoother.
+
+    Attributes:
+        lag_s: fixed-lag window (states older than this are marginalised out); 0 keeps every state (full iSAM2,
+            whose per-update cost grows with the drive).
+        relinearize_threshold: ISAM2Params.relinearizeThreshold.
+        relinearize_skip: ISAM2Params.relinearizeSkip.
+        extra_updates: extra ``update()`` calls per epoch (more relinearisation, more cost).
+        causal_covariance: compute the marginal covariance of each new state (needed by registration).
+        fallback_cov_inflation: on an IndeterminantLinearSystem, the smoother is re-seeded from the last good
+            estimate with its covariance multiplied by this.
+    """
+
+    lag_s: float = 30.0
+    relinearize_threshold: float = 0.01
+    relinearize_skip: int = 1
+    extra_updates: int = 0
+    causal_covariance: bool = True
+    fallback_cov_inflation: float = 4.0
+
+
+@dataclass
+class BatchConfig:
+    """Levenberg-Marquardt over the full drive.
+
+    Attributes:
+        max_iterations: LM iterations.
+        relative_error_tol: LM stopping criterion.
+        covariance: compute marginal covariances of every pose (Marginals; the slow part on long drives).
+        nonholonomic_passes: with the non-holonomic constraint, re-linearise its frozen directions this many times.
+    """
+
+    max_iterations: int = 100
+    relative_error_tol: float = 1e-7
+    covariance: bool = True
+    nonholonomic_passes: int = 1
+
+
+@dataclass
+class Isam2EstimatorConfig:
+    """configs/estimators/isam2.yaml."""
+
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    isam2: Isam2Config = field(default_factory=Isam2Config)
+
+
+@dataclass
+class BatchEstimatorConfig:
+    """configs/estimators/batch.yaml."""
+
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    batch: BatchConfig = field(default_factory=BatchConfig)
