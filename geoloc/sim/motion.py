@@ -364,9 +364,14 @@ def _speed_profile(
     dq = q_grid[1] - q_grid[0]
     v = vlim.copy()
     v[0] = v[-1] = 0.0
-    stop_idx = {}
-    for q_stop, dwell in stops:
-        j = int(np.clip(round(q_stop / dq), 1, len(q_grid) - 2))
+    stop_idx: dict[int, float] = {}
+    min_sep = max(int(round(5.0 / dq)), 2)  # stops closer than 5 m merge (longest dwell)
+    for q_stop, dwell in sorted(stops):
+        j = int(np.clip(round(q_stop / dq), 2, len(q_grid) - 3))
+        near = [i for i in stop_idx if abs(i - j) < min_sep]
+        if near:
+            stop_idx[near[0]] = max(stop_idx[near[0]], dwell)
+            continue
         v[j] = 0.0
         stop_idx[j] = dwell
     a_acc, a_dec = 0.9 * cfg.max_accel_mps2, 0.9 * cfg.max_decel_mps2
