@@ -83,6 +83,8 @@ class CameraConfig:
         sun_rgb, ambient_rgb: linear radiance of the sun (on a surface facing it) and of the sky light.
         sky_horizon_rgb, sky_zenith_rgb: linear sky colours.
         haze_distance_m: distance at which 63 % of a surface's colour is replaced by the horizon colour.
+        max_range_m: camera rays end here; a miss below the horizon shows the horizon colour (fully hazed
+            ground), one above it the sky.
         shadows: cast a second ray towards the sun from every lit surface (about twice the ray casting).
         white_balance_sigma: log-normal spread of the per-drive gains of each colour channel.
         exposure_sigma: log-normal spread of the per-drive exposure.
@@ -97,7 +99,8 @@ class CameraConfig:
     ambient_rgb: list[float] = field(default_factory=lambda: [0.33, 0.36, 0.42])
     sky_horizon_rgb: list[float] = field(default_factory=lambda: [0.72, 0.80, 0.90])
     sky_zenith_rgb: list[float] = field(default_factory=lambda: [0.22, 0.38, 0.70])
-    haze_distance_m: float = 900.0
+    haze_distance_m: float = 400.0
+    max_range_m: float = 600.0
     shadows: bool = True
     white_balance_sigma: float = 0.06
     exposure_sigma: float = 0.15
@@ -311,19 +314,18 @@ class SensorSimulator:
         T_wc = T_world_body @ cr.camera.T_body_cam
         dirs = cr.rays_cam @ T_wc[:3, :3].T
         origins = np.broadcast_to(T_wc[:3, 3], dirs.shape)
-        far_m = 4.0 * c.haze_distance_m
-        hits = self.world.raycast(origins, dirs, far_m, t_s=t_s)
+        hits = self.world.raycast(origins, dirs, c.max_range_m, t_s=t_s)
         rng_m = np.asarray(hits.range_m, np.float64)
-        hit = np.isfinite(rng_m) & (rng_m <= far_m)
+        hit = np.isfinite(rng_m) & (rng_m <= c.max_range_m)
 
         sun = self.sun_dir_world.astype(np.float32)
         lin = np.empty((len(dirs), 3), np.float32)
         # sky: horizon to zenith, brighter towards the sun
         d_sky = dirs[~hit].astype(np.float32)
-        up = np.sqrt(np.clip(d_sky[:, 2], 0.0, 1.0))[:, None]
+        up = np.sqrt(np.clip(d_sky[:, 2], 0.0, 1.0))[:, None]  # 0 below the horizon: hazed far ground
         horizon = np.asarray(c.sky_horizon_rgb, np.float32)
         sky = horizon + (np.asarray(c.sky_zenith_rgb, np.float32) - horizon) * up
-        glow = np.clip(d_sky @ sun, 0.0, 1.0)[:, None] ** 32
+        glow = (np.clip(d_sky @ sun, 0.0, 1.0) ** 32 * (d_sky[:, 2] > 0.0))[:, None]
         lin[~hit] = sky + 0.6 * glow * np.asarray(c.sun_rgb, np.float32)
         # surfaces: Lambertian sun (optionally shadowed) + ambient sky light, then haze
         normal = np.asarray(hits.normal_world, np.float32)[hit]
@@ -332,7 +334,7 @@ class SensorSimulator:
         if c.shadows:
             lit = ndotl > 0.0
             p = np.asarray(hits.point_world_m, np.float64)[hit][lit] + 0.05 * normal[lit]
-            sh = self.world.raycast(p, np.broadcast_to(self.sun_dir_world, p.shape), 300.0, t_s=t_s)
+            sh = self.world.raycast(p, np.broadcast_to(self.sun_dir_world, p.shape), 150.0, t_s=t_s)
             ndotl[np.flatnonzero(lit)[np.isfinite(np.asarray(sh.range_m))]] = 0.0
         light = np.asarray(c.ambient_rgb, np.float32) * (0.75 + 0.25 * normal[:, 2:3])
         light = light + ndotl[:, None] * np.asarray(c.sun_rgb, np.float32)
