@@ -255,5 +255,7 @@ def test_bad_arguments(tmp_path):
         args = {"lat_deg": LAT0, "lon_deg": LON0, "bearing_deg": 0.0, "mpp": 0.2, "size_px": 32, **kwargs}
         with pytest.raises(ValueError, match=next(iter(kwargs))):
             tiles.crop(**args)
+    with pytest.raises(ValueError, match="lat_deg"):
+        tiles.crop(89.0, LON0, 0.0, 0.2, 32)
     with pytest.raises(ValueError, match="coarser zoom"):
         tiles.crop(LAT0, LON0, 0.0, 50.0, 2048)

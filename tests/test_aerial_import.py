@@ -121,13 +121,13 @@ def test_import_to_coarser_tiles_is_anti_aliased(tmp_path):
     assert abs(grey.mean() - 127.5) < 3.0 and grey.std() < 6.0
 
 
-def test_bad_input():
+def test_bad_input(tmp_path):
     with pytest.raises(ValueError, match="uint8"):
-        import_georeferenced_image(np.zeros((10, 10, 3)), LAT0, LON0, 0.0, 0.3, "unused", 19)
+        import_georeferenced_image(np.zeros((10, 10, 3)), LAT0, LON0, 0.0, 0.3, tmp_path, 19)
     with pytest.raises(ValueError, match="mpp"):
-        import_georeferenced_image(np.zeros((10, 10, 3), np.uint8), LAT0, LON0, 0.0, -1.0, "unused", 19)
+        import_georeferenced_image(np.zeros((10, 10, 3), np.uint8), LAT0, LON0, 0.0, -1.0, tmp_path, 19)
     with pytest.raises(ValueError, match="format"):
-        import_georeferenced_image(np.zeros((10, 10, 3), np.uint8), LAT0, LON0, 0.0, 0.3, "unused", 19, fmt="tif")
+        import_georeferenced_image(np.zeros((10, 10, 3), np.uint8), LAT0, LON0, 0.0, 0.3, tmp_path, 19, fmt="tif")
 
 
 def test_native_zoom():

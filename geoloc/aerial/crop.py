@@ -49,10 +49,13 @@ __all__ = [
     "box_reduce",
     "antialias_blur",
     "MAX_CROP_TILES",
+    "MAX_LAT_DEG",
 ]
 
 #: A crop that would need more tiles than this raises (import the imagery at a coarser zoom instead).
 MAX_CROP_TILES = 4096
+#: Web Mercator's latitude limit, degrees.
+MAX_LAT_DEG = 85.0511
 
 _VALID = 255  # alpha value of a valid pixel in the RGBA arrays that carry imagery and validity together
 
@@ -223,9 +226,9 @@ def box_reduce(image: np.ndarray, level: int) -> np.ndarray:
 
 def antialias_blur(image: np.ndarray, sigma_px: float) -> np.ndarray:
     """Gaussian blur of sigma ``sigma_px`` with zero borders (pixels beyond the edge count as invalid)."""
-    if sigma_px <= 0.0:
+    radius = _blur_radius_px(sigma_px)
+    if radius == 0:
         return image
-    radius = int(math.ceil(3.0 * sigma_px))
     return cv2.GaussianBlur(image, (2 * radius + 1, 2 * radius + 1), sigma_px, borderType=cv2.BORDER_CONSTANT)
 
 
@@ -265,7 +268,8 @@ def crop(
         The crop; pixels that need a missing tile or pixel are zero and ``valid`` False.
 
     Raises:
-        ValueError: non-finite or non-positive arguments, or a crop that needs more than MAX_CROP_TILES tiles.
+        ValueError: non-finite or non-positive arguments, a latitude beyond MAX_LAT_DEG, or a crop that needs more
+            than MAX_CROP_TILES tiles.
     """
     h, w = _size_hw(size_px)
     for name, value in (("lat_deg", lat_deg), ("lon_deg", lon_deg), ("bearing_deg", bearing_deg), ("mpp", mpp)):
@@ -273,18 +277,20 @@ def crop(
             raise ValueError(f"crop: {name}={value!r} must be finite")
     if mpp <= 0:
         raise ValueError(f"crop: mpp={mpp!r} must be > 0")
+    if abs(lat_deg) > MAX_LAT_DEG:
+        raise ValueError(f"crop: lat_deg={lat_deg!r} is beyond Web Mercator's +-{MAX_LAT_DEG} degrees")
     layout = tiles.layout
     zoom, tile_px = layout.zoom, layout.tile_size_px
     u0_px, v0_px = (float(c) for c in latlon_to_global_px(lat_deg, lon_deg, zoom, tile_px))
-    scale = mpp / float(meters_per_pixel(lat_deg, zoom, tile_px))  # tile pixels per crop pixel
+    tile_mpp = float(meters_per_pixel(lat_deg, zoom, tile_px))
+    scale = mpp / tile_mpp  # tile pixels per crop pixel
     level, sigma_px = reduction_plan(scale, tiles.max_level)
     f = 1 << level
     tile_f = tile_px >> level
 
     # crop uv -> global pixels of the reduced level: p_f = (p_0 - (f - 1) / 2) / f
     A_en_uv = en_from_uv_affine(bearing_deg, mpp, h, w)
-    inv_s = 1.0 / float(meters_per_pixel(lat_deg, zoom, tile_px))
-    A_px_uv = np.diag([inv_s, -inv_s]) @ A_en_uv
+    A_px_uv = np.diag([1.0 / tile_mpp, -1.0 / tile_mpp]) @ A_en_uv
     A_px_uv[:, 2] += (u0_px, v0_px)
     A_f_uv = A_px_uv.copy()
     A_f_uv[:, 2] -= (f - 1) / 2.0
