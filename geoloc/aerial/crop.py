@@ -91,7 +91,8 @@ class AerialCrop:
 
     Attributes:
         image: shape (H, W, 3) uint8 RGB; zero where ``valid`` is False.
-        valid: shape (H, W) bool: the pixel was interpolated from imagery only (no missing tile or pixel).
+        valid: shape (H, W) bool: the pixel was interpolated from imagery only (no missing tile or pixel
+            contributes more than 0.2 % of its value: validity is an 8-bit channel resampled with the colours).
         mpp: ground metres per pixel.
         lat_deg: latitude of the crop centre ``((W-1)/2, (H-1)/2)``, degrees.
         lon_deg: longitude of the crop centre, degrees.

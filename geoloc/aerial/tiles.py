@@ -391,7 +391,7 @@ class TileSource:
         self._misses = 0
         ts = self._layout.tile_size_px
         self._max_level = ts.bit_length() - 1 - 2  # keep reduced tiles >= 4 px
-        self._empty = {}
+        self._empty: dict[int, np.ndarray] = {}
         for level in range(self._max_level + 1):
             empty = np.zeros((ts >> level, ts >> level, 4), np.uint8)
             empty.setflags(write=False)
