@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -96,6 +97,7 @@ class OxtsRecord:
 
 
 _FIELDS = dataclasses.fields(OxtsRecord)
+_VALUES = operator.attrgetter(*(f.name for f in _FIELDS))  # much faster than dataclasses.astuple
 _N_FLOAT = 25  # the last five fields are integers
 #: dataformat.txt's short names, in file order (its 14th line says "ay" where it means "az").
 OXTS_FIELD_NAMES = (
@@ -146,7 +148,7 @@ def read_oxts_record(path: Path) -> OxtsRecord:
 
 def format_oxts_record(record: OxtsRecord) -> str:
     """One OXTS line (with newline); floats as shortest round-trip text, the status fields as integers."""
-    values = dataclasses.astuple(record)
+    values = _VALUES(record)
     parts = [repr(float(v)) for v in values[:_N_FLOAT]] + [str(int(v)) for v in values[_N_FLOAT:]]
     return " ".join(parts) + "\n"
 
@@ -207,7 +209,7 @@ def read_oxts_dir(oxts_dir: Path) -> OxtsSeries:
 
 
 def _columns(records: Sequence[OxtsRecord]) -> np.ndarray:
-    return np.array([dataclasses.astuple(r)[:_N_FLOAT] for r in records], dtype=np.float64).reshape(-1, _N_FLOAT)
+    return np.array([_VALUES(r)[:_N_FLOAT] for r in records], dtype=np.float64).reshape(-1, _N_FLOAT)
 
 
 _COL = {f.name: i for i, f in enumerate(_FIELDS[:_N_FLOAT])}
