@@ -201,7 +201,7 @@ def read_oxts_dir(oxts_dir: Path) -> OxtsSeries:
         shown = ", ".join(str(j) for j in lost[:10]) + (", ..." if len(lost) > 10 else "")
         warnings.warn(
             f"{data_dir}: {len(lost)} of {len(t_all)} OXTS records missing (records {shown}); they are skipped",
-            stacklevel=2,
+            stacklevel=3,
         )
     if not records:
         raise FileNotFoundError(f"{data_dir}: no OXTS record with a timestamp in {oxts_dir / 'timestamps.txt'}")
