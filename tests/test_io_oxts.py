@@ -277,6 +277,10 @@ def test_calib_file_errors(tmp_path):
         calib.array("S", (2,))
     with pytest.raises(KeyError, match="no entry 'P_rect_00'"):
         calib.array("P_rect_00", (3, 4))
+    path.write_text("S_rect_00: 1.242000e+03 3.75e+02\nS_rect_01: 12.5 -3\n")
+    assert read_kitti_calib(path).size_px("S_rect_00") == (1242, 375)
+    with pytest.raises(KittiFormatError, match=rf"{path}:2: S_rect_01 must be positive integers"):
+        read_kitti_calib(path).size_px("S_rect_01")
     path.write_text("R: 1 0 0\nthis line has no colon\n")
     with pytest.raises(KittiFormatError, match=rf"{path}:2: expected 'key: values'"):
         read_kitti_calib(path)

@@ -255,11 +255,8 @@ def read_kitti360_calibration(calib_dir: Path) -> Rig:
             i = int(name[-1])
             P = persp.array(f"P_rect_{i:02d}", (3, 4))
             R_rect = persp.array(f"R_rect_{i:02d}", (3, 3))
-            w, h = persp.array(f"S_rect_{i:02d}", (2,))
-            if w < 1 or h < 1 or w != int(w) or h != int(h):
-                line_no = persp.entries[f"S_rect_{i:02d}"][0]
-                raise KittiFormatError(f"{persp.path}:{line_no}: S_rect_{i:02d} must be positive integers")
-            intr = PinholeIntrinsics(float(P[0, 0]), float(P[1, 1]), float(P[0, 2]), float(P[1, 2]), int(w), int(h))
+            w, h = persp.size_px(f"S_rect_{i:02d}")
+            intr = PinholeIntrinsics(float(P[0, 0]), float(P[1, 1]), float(P[0, 2]), float(P[1, 2]), w, h)
             T_body_cam = T_BODY_POSE @ T @ make_T(R_rect.T, np.zeros(3))
         else:
             intr = read_mei_yaml(calib_dir / f"{FISHEYE_CAMERAS[name]}.yaml")

@@ -204,6 +204,13 @@ class KittiCalibFile:
             raise KittiFormatError(f"{where}: expected {n} values {shape}, got {len(tokens)}")
         return _floats(tokens, where).reshape(shape)
 
+    def size_px(self, key: str) -> tuple[int, int]:
+        """An image size entry (``S_rect_00: 1.242000e+03 3.750000e+02``) as integer (width, height)."""
+        w, h = self.array(key, (2,))
+        if w < 1 or h < 1 or w != int(w) or h != int(h):
+            raise KittiFormatError(f"{self.path}:{self.entries[key][0]}: {key} must be positive integers, got {w} {h}")
+        return int(w), int(h)
+
     def _entry(self, key: str) -> tuple[int, str]:
         if key not in self.entries:
             raise KeyError(f"{self.path}: no entry {key!r} (has {sorted(self.entries)})")

@@ -53,14 +53,6 @@ def _rigid(calib: KittiCalibFile, r_key: str = "R", t_key: str = "T") -> np.ndar
     return make_T(calib.array(r_key, (3, 3)), calib.array(t_key, (3,)))
 
 
-def _size(calib: KittiCalibFile, key: str) -> tuple[int, int]:
-    w, h = calib.array(key, (2,))
-    if w < 1 or h < 1 or w != int(w) or h != int(h):
-        line_no = calib.entries[key][0]
-        raise ValueError(f"{calib.path}:{line_no}: {key} must be a positive integer width and height, got {w} {h}")
-    return int(w), int(h)
-
-
 def read_kitti_raw_calibration(date_dir: Path, rectified: bool = True) -> Rig:
     """Reads the three calibration files of a KITTI raw date folder into a Rig (body = IMU frame).
 
@@ -85,13 +77,13 @@ def read_kitti_raw_calibration(date_dir: Path, rectified: bool = True) -> Rig:
         if rectified:
             P = cam_to_cam.array(f"P_rect_{i:02d}", (3, 4))
             K = P[:, :3]
-            w, h = _size(cam_to_cam, f"S_rect_{i:02d}")
+            w, h = cam_to_cam.size_px(f"S_rect_{i:02d}")
             T_recti_rect0 = make_T(np.eye(3), np.linalg.solve(K, P[:, 3]))
             T_rect0_cam0 = make_T(cam_to_cam.array("R_rect_00", (3, 3)), np.zeros(3))
             T_cam_body = T_recti_rect0 @ T_rect0_cam0 @ T_cam0_imu
         else:
             K = cam_to_cam.array(f"K_{i:02d}", (3, 3))
-            w, h = _size(cam_to_cam, f"S_{i:02d}")
+            w, h = cam_to_cam.size_px(f"S_{i:02d}")
             T_cam_body = _rigid(cam_to_cam, f"R_{i:02d}", f"T_{i:02d}") @ T_cam0_imu
         intr = PinholeIntrinsics(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), w, h)
         cameras.append(Camera(f"cam_{i}", intr, inv_T(T_cam_body)))
