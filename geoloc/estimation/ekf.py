@@ -1,0 +1,424 @@
+"""The paper's EKF: constant turn-rate and acceleration (CTRA) motion driven by the IMU's yaw rate and forward
+acceleration, updated by planar pose measurements (z, R) behind a Mahalanobis gate. Equations: docs/ekf.md.
+
+State ``x = (x_m, y_m, yaw_rad, v_mps, b_w_radps, b_a_mps2)``: planar position and heading of the body, forward
+speed, and the biases of the two IMU inputs. Inputs per IMU interval of length ``T`` (zero-order hold of the
+sample at its start): ``w = w_z - b_w`` and ``a = a_x - b_a``, where ``w_z`` is the z component of the gyroscope
+rotated into the body frame and ``a_x`` the x component of the specific force rotated into the body frame
+(gravity's leak through pitch is not modelled, as in the paper; ``b_a`` absorbs its constant part). Over ``T``
+(Svensson 2019, CTRA, in a form that is stable for ``w -> 0``)::
+
+    yaw' = yaw + w T          v' = v + a T
+    [x' y'] = [x y] + Rot(yaw) (v T f1(w T) + a T^2 f2(w T))          (complex notation, f_k(phi) below)
+    f1(phi) = int_0^1 e^{i phi u} du,  f2(phi) = int_0^1 u e^{i phi u} du,  f3(phi) = int_0^1 u^2 e^{i phi u} du
+
+IMU-only dead reckoning (``imu_only``) is the same filter fed no measurements (:class:`ImuOnlyEkf`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
+from geoloc.geometry import T_from_xy_yaw, yaw_of_R
+from geoloc.types import ImuSamples, PoseMeasurement
+
+__all__ = ["EkfConfig", "EkfEstimator", "ImuOnlyEkf", "ctra_step", "chi2_quantile", "STATE_NAMES"]
+
+log = logging.getLogger(__name__)
+
+STATE_NAMES = ("x_m", "y_m", "yaw_rad", "v_mps", "gyro_bias_radps", "accel_bias_mps2")
+_N = 6
+
+
+@dataclass(frozen=True)
+class EkfConfig:
+    """EKF settings (configs/estimators/ekf.yaml). Noise densities are continuous-time, as in docs/ekf.md.
+
+    Attributes:
+        gyro_noise_density: yaw-rate input noise, rad/s/sqrt(Hz); above the sensor's own figure, since the
+            model ignores the roll and pitch rates.
+        accel_noise_density: forward-acceleration input noise, m/s^2/sqrt(Hz); above the sensor's own figure,
+            since the model ignores gravity's leak through pitch and the lever arm.
+        gyro_bias_random_walk: rad/s^2/sqrt(Hz).
+        accel_bias_random_walk: m/s^3/sqrt(Hz).
+        position_random_walk: unmodelled motion (side slip), m/sqrt(s), on x and y.
+        speed_random_walk: unmodelled speed change, m/s/sqrt(s).
+        yaw_random_walk: unmodelled heading change, rad/sqrt(s).
+        gyro_bias_sigma: initial sigma of the yaw-rate bias, rad/s (0 with zero random walk: bias not estimated).
+        accel_bias_sigma: initial sigma of the forward-acceleration bias, m/s^2.
+        gate: reject measurements whose Mahalanobis distance exceeds the chi-square quantile.
+        gate_probability: that quantile's probability (per degrees of freedom: 3 for x, y, yaw; 2 for x, y).
+        reset_after_rejections: after this many consecutive rejections the next measurement re-initialises
+            position and yaw (covariance from R): a lost filter recovers. 0 disables.
+        max_gap_s: an IMU sample's input is held for at most this long; beyond it (an IMU gap) the filter
+            bridges with zero inputs (constant speed and heading) and the gap noise densities below
+            (docs/ekf.md, "Gaps").
+        gap_yaw_rate_density: yaw-rate input noise while bridging, rad/s/sqrt(Hz).
+        gap_accel_density: acceleration input noise while bridging, m/s^2/sqrt(Hz).
+    """
+
+    gyro_noise_density: float = 1.0e-3
+    accel_noise_density: float = 0.05
+    gyro_bias_random_walk: float = 1.0e-5
+    accel_bias_random_walk: float = 1.0e-3
+    position_random_walk: float = 0.02
+    speed_random_walk: float = 0.02
+    yaw_random_walk: float = 1.0e-4
+    gyro_bias_sigma: float = 1.0e-3
+    accel_bias_sigma: float = 0.05
+    gate: bool = True
+    gate_probability: float = 0.9999
+    reset_after_rejections: int = 20
+    max_gap_s: float = 0.5
+    gap_yaw_rate_density: float = 0.2
+    gap_accel_density: float = 1.0
+
+
+# ---------------------------------------------------------------- CTRA
+
+
+def _f123(phi: np.ndarray) -> list[np.ndarray]:
+    """Real and imaginary parts of f1, f2, f3 (module docstring); series below |phi| = 1e-2 (error < 1e-16)."""
+    p2 = phi * phi
+    p4 = p2 * p2
+    out = [
+        1 - p2 / 6 + p4 / 120,
+        phi * (0.5 - p2 / 24 + p4 / 720),
+        0.5 - p2 / 8 + p4 / 144,
+        phi * (1 / 3 - p2 / 30 + p4 / 840),
+        1 / 3 - p2 / 10 + p4 / 168,
+        phi * (0.25 - p2 / 36 + p4 / 960),
+    ]
+    big = np.abs(phi) >= 1e-2
+    if np.any(big):
+        p = phi[big]
+        s, c = np.sin(p), np.cos(p)
+        closed = (
+            s / p,
+            (1 - c) / p,
+            (c + p * s - 1) / p**2,
+            (s - p * c) / p**2,
+            ((p**2 - 2) * s + 2 * p * c) / p**3,
+            (2 * p * s - (p**2 - 2) * c - 2) / p**3,
+        )
+        for o, v in zip(out, closed, strict=True):
+            o[big] = v
+    return out
+
+
+def ctra_step(
+    state: np.ndarray, yaw_rate_radps: np.ndarray, accel_mps2: np.ndarray, dt_s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CTRA propagation over consecutive intervals with piecewise-constant measured inputs.
+
+    Args:
+        state: the state at the start, shape (6,) (see :data:`STATE_NAMES`).
+        yaw_rate_radps: measured body yaw rate per interval (bias not removed), shape (K,).
+        accel_mps2: measured forward acceleration per interval (bias not removed), shape (K,).
+        dt_s: interval lengths, shape (K,).
+
+    Returns:
+        states after each interval, shape (K, 6); the state Jacobians ``F_k = d x_{k+1} / d x_k``, shape (K, 6, 6);
+        the input Jacobians ``G_k = d x_{k+1} / d (w, a)``, shape (K, 6, 2).
+    """
+    x0, y0, th0, v0, bw, ba = (float(s) for s in state)
+    T = np.asarray(dt_s, np.float64)
+    w = np.asarray(yaw_rate_radps, np.float64) - bw
+    a = np.asarray(accel_mps2, np.float64) - ba
+    th = th0 + np.concatenate([[0.0], np.cumsum(w * T)])
+    v = v0 + np.concatenate([[0.0], np.cumsum(a * T)])
+    th_k, v_k = th[:-1], v[:-1]
+    f1r, f1i, f2r, f2i, f3r, f3i = _f123(w * T)
+    c, s = np.cos(th_k), np.sin(th_k)
+
+    def rot(re: np.ndarray, im: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return c * re - s * im, s * re + c * im
+
+    lr = v_k * T * f1r + a * T**2 * f2r
+    li = v_k * T * f1i + a * T**2 * f2i
+    dx, dy = rot(lr, li)
+    states = np.empty((len(T), _N))
+    states[:, 0] = x0 + np.cumsum(dx)
+    states[:, 1] = y0 + np.cumsum(dy)
+    states[:, 2] = th[1:]
+    states[:, 3] = v[1:]
+    states[:, 4] = bw
+    states[:, 5] = ba
+    # d/dw of the local displacement: v T^2 f1' + a T^3 f2', with f1' = i f2 and f2' = i f3
+    dwr = -(v_k * T**2 * f2i + a * T**3 * f3i)
+    dwi = v_k * T**2 * f2r + a * T**3 * f3r
+    dpx_dw, dpy_dw = rot(dwr, dwi)
+    dpx_dv, dpy_dv = rot(T * f1r, T * f1i)
+    dpx_da, dpy_da = rot(T**2 * f2r, T**2 * f2i)
+    F = np.zeros((len(T), _N, _N))
+    F[:, range(_N), range(_N)] = 1.0
+    F[:, 0, 2], F[:, 1, 2] = -dy, dx
+    F[:, 0, 3], F[:, 1, 3] = dpx_dv, dpy_dv
+    F[:, 0, 4], F[:, 1, 4] = -dpx_dw, -dpy_dw
+    F[:, 0, 5], F[:, 1, 5] = -dpx_da, -dpy_da
+    F[:, 2, 4] = -T
+    F[:, 3, 5] = -T
+    G = np.zeros((len(T), _N, 2))
+    G[:, 0, 0], G[:, 1, 0], G[:, 2, 0] = dpx_dw, dpy_dw, T
+    G[:, 0, 1], G[:, 1, 1], G[:, 3, 1] = dpx_da, dpy_da, T
+    return states, F, G
+
+
+def _chi2_cdf(x: float, dof: int) -> float:
+    """Regularised lower incomplete gamma P(dof/2, x/2) by its power series."""
+    if x <= 0:
+        return 0.0
+    s, z = dof / 2.0, x / 2.0
+    term = 1.0 / s
+    total = term
+    n = 0
+    while term > 1e-16 * total and n < 10000:
+        n += 1
+        term *= z / (s + n)
+        total += term
+    return math.exp(s * math.log(z) - z - math.lgamma(s)) * total
+
+
+def chi2_quantile(probability: float, dof: int) -> float:
+    """The chi-square quantile (inverse CDF) by bisection, for gates."""
+    if not 0.0 < probability < 1.0:
+        raise ValueError(f"chi2_quantile: probability {probability} not in (0, 1)")
+    lo, hi = 0.0, 1.0
+    while _chi2_cdf(hi, dof) < probability:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if _chi2_cdf(mid, dof) < probability:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-10 * hi:
+            break
+    return 0.5 * (lo + hi)
+
+
+# ---------------------------------------------------------------- the filter
+
+
+class EkfEstimator(Estimator):
+    """The CTRA EKF behind the :class:`~geoloc.estimation.interface.Estimator` interface.
+
+    Args:
+        cfg: settings; defaults when None.
+        T_body_imu: IMU mounting, shape (4, 4) (only its rotation is used); identity when None.
+    """
+
+    name = "ekf"
+
+    def __init__(self, cfg: EkfConfig | None = None, T_body_imu: np.ndarray | None = None):
+        self.cfg = cfg or EkfConfig()
+        R = np.eye(3) if T_body_imu is None else np.asarray(T_body_imu, np.float64)[:3, :3]
+        self._gyro_row = R[2].copy()  # body z of the gyroscope: row 2 of R_body_imu
+        self._accel_row = R[0].copy()  # body x of the specific force
+        self._gate = {d: chi2_quantile(self.cfg.gate_probability, d) for d in (2, 3)}
+        c = self.cfg
+        self._q_diag = np.array(
+            [
+                c.position_random_walk**2,
+                c.position_random_walk**2,
+                c.yaw_random_walk**2,
+                c.speed_random_walk**2,
+                c.gyro_bias_random_walk**2,
+                c.accel_bias_random_walk**2,
+            ]
+        )
+        self._q_input = np.array([c.gyro_noise_density**2, c.accel_noise_density**2])
+        self._q_gap = np.array([c.gap_yaw_rate_density**2, c.gap_accel_density**2])
+        self._initialized = False
+
+    # ------------------------------------------------------------ interface
+
+    def initialize(self, t0_s: float, initial: InitialState) -> None:
+        T = np.asarray(initial.T_world_body, np.float64)
+        yaw = float(yaw_of_R(T[:3, :3]))
+        v0 = 0.0
+        if initial.velocity_world_mps is not None:
+            vel = np.asarray(initial.velocity_world_mps, np.float64)
+            v0 = float(vel[0] * math.cos(yaw) + vel[1] * math.sin(yaw))
+        self._x = np.array([T[0, 3], T[1, 3], yaw, v0, 0.0, 0.0])
+        P = np.zeros((_N, _N))
+        P[:3, :3] = np.asarray(initial.cov_xy_yaw, np.float64)
+        P[3, 3] = initial.velocity_sigma_mps**2
+        P[4, 4] = self.cfg.gyro_bias_sigma**2
+        P[5, 5] = self.cfg.accel_bias_sigma**2
+        self._P = P
+        self._z_m = float(T[2, 3])
+        self._t = float(t0_s)
+        self._u: tuple[float, float] | None = None  # last IMU input (yaw rate, forward accel)
+        self._t_u = -math.inf  # its sample time
+        self._buf_t = np.zeros(0)
+        self._buf_u = np.zeros((0, 2))
+        self._states: list[StateEstimate] = []
+        self._rejections_in_row = 0
+        self.stats = {"imu_samples": 0, "updates": 0, "rejected": 0, "resets": 0, "gaps": 0}
+        self.nis: list[float] = []
+        self._initialized = True
+
+    def add_imu(self, samples: ImuSamples) -> None:
+        """Buffers IMU samples; samples not after the newest one already given are ignored (validate first)."""
+        self._require_init()
+        if len(samples) == 0:
+            return
+        t = samples.t_s
+        last = self._buf_t[-1] if len(self._buf_t) else self._t
+        if t[0] <= last and not (len(self._buf_t) == 0 and t[0] == self._t):
+            keep = t > last
+            t = t[keep]
+            if len(t) == 0:
+                return
+            samples = ImuSamples(t, samples.accel_mps2[keep], samples.gyro_radps[keep])
+        u = np.stack([samples.gyro_radps @ self._gyro_row, samples.accel_mps2 @ self._accel_row], axis=1)
+        self._buf_t = np.concatenate([self._buf_t, t])
+        self._buf_u = np.concatenate([self._buf_u, u])
+        self.stats["imu_samples"] += len(t)
+
+    def predict(self, t_s: float) -> StateEstimate:
+        self._require_init()
+        x, P, _, _ = self._propagate(float(t_s))
+        return self._estimate(float(t_s), x, P)
+
+    def step(self, t_s: float, measurement: PoseMeasurement | None = None) -> StateEstimate:
+        self._require_init()
+        t_s = float(t_s)
+        self._x, self._P, n_used, n_gaps = self._propagate(t_s)
+        self.stats["gaps"] += n_gaps
+        if n_used:
+            self._u, self._t_u = tuple(self._buf_u[n_used - 1]), float(self._buf_t[n_used - 1])
+        self._buf_t, self._buf_u = self._buf_t[n_used:], self._buf_u[n_used:]
+        self._t = t_s
+        if measurement is not None:
+            self._update(measurement)
+        est = self._estimate(t_s, self._x, self._P)
+        self._states.append(est)
+        return est
+
+    def causal_trajectory(self) -> Trajectory:
+        return Trajectory.from_states(self._states, self.name)
+
+    # ------------------------------------------------------------ internals
+
+    def _require_init(self) -> None:
+        if not self._initialized:
+            raise RuntimeError(f"{type(self).__name__}: call initialize() first")
+
+    @property
+    def state(self) -> np.ndarray:
+        """The current state (copy), shape (6,) (see :data:`STATE_NAMES`)."""
+        return self._x.copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """The current state covariance (copy), shape (6, 6)."""
+        return self._P.copy()
+
+    def _propagate(self, t_s: float) -> tuple[np.ndarray, np.ndarray, int, int]:
+        """State and covariance at ``t_s`` from the buffered IMU, nothing changed.
+
+        Each sample's input is held (zero-order hold) until the next sample, but for at most ``max_gap_s``
+        after its time; beyond that the interval is bridged (zero inputs, gap noise densities).
+
+        Returns:
+            state, covariance, number of buffered samples used, number of gaps that began.
+        """
+        if t_s < self._t - 1e-9:
+            raise ValueError(f"{self.name}: time {t_s:.6f} s is before the filter's time {self._t:.6f} s")
+        n = int(np.searchsorted(self._buf_t, t_s, side="right"))
+        x, P = self._x.copy(), self._P.copy()
+        a = np.concatenate([[self._t], self._buf_t[:n]])  # interval starts
+        b = np.concatenate([self._buf_t[:n], [t_s]])  # interval ends
+        u = np.empty((n + 1, 2))
+        u[0] = self._u if self._u is not None else (0.0, 0.0)
+        u[1:] = self._buf_u[:n]
+        t_u = np.concatenate([[self._t_u], self._buf_t[:n]])  # time of each interval's input sample
+        cut = t_u + self.cfg.max_gap_s
+        d_hold = np.clip(np.minimum(b, cut) - a, 0.0, None)
+        d_gap = np.clip(b - np.maximum(a, cut), 0.0, None)
+        n_gaps = int(np.count_nonzero((d_gap > 0) & (a <= cut)))
+        # pieces in time order: each interval's held part, then its bridged part
+        dt = np.stack([d_hold, d_gap], axis=1).reshape(-1)
+        uu = np.stack([u, np.broadcast_to(x[4:6], u.shape)], axis=1).reshape(-1, 2)
+        gap = np.tile([False, True], n + 1)
+        use = dt > 0
+        dt, uu, gap = dt[use], uu[use], gap[use]
+        if len(dt) == 0:
+            return x, P, n, 0
+        states, F, G = ctra_step(x, uu[:, 0], uu[:, 1], dt)
+        q_in = np.where(gap[:, None], self._q_gap[None, :], self._q_input[None, :]) / dt[:, None]
+        Q = np.einsum("kim,km,kjm->kij", G, q_in, G)
+        Q[:, range(_N), range(_N)] += self._q_diag[None, :] * dt[:, None]
+        Ft = F.transpose(0, 2, 1)
+        for k in range(len(dt)):
+            P = F[k] @ P @ Ft[k] + Q[k]
+        return states[-1].copy(), 0.5 * (P + P.T), n, n_gaps
+
+    def _update(self, m: PoseMeasurement) -> None:
+        d = 3 if m.has_yaw else 2
+        z = m.z
+        y = z - self._x[:d]
+        if d == 3:
+            y[2] = (y[2] + math.pi) % (2 * math.pi) - math.pi
+        P = self._P
+        S = P[:d, :d] + m.cov
+        S_inv = np.linalg.inv(S)
+        d2 = float(y @ S_inv @ y)
+        self.nis.append(d2)
+        if self.cfg.gate and d2 > self._gate[d]:
+            self._rejections_in_row += 1
+            self.stats["rejected"] += 1
+            if 0 < self.cfg.reset_after_rejections <= self._rejections_in_row:
+                self._reset_to(m)
+            return
+        self._rejections_in_row = 0
+        K = P[:, :d] @ S_inv
+        self._x = self._x + K @ y
+        self._x[2] = (self._x[2] + math.pi) % (2 * math.pi) - math.pi
+        IKH = np.eye(_N)
+        IKH[:, :d] -= K
+        self._P = IKH @ P @ IKH.T + K @ m.cov @ K.T  # Joseph form
+        self.stats["updates"] += 1
+
+    def _reset_to(self, m: PoseMeasurement) -> None:
+        """Re-initialises position (and yaw) from a measurement, keeping speed and biases."""
+        d = 3 if m.has_yaw else 2
+        log.warning(
+            "%s: %d measurements rejected in a row; re-initialising at t=%.3f s",
+            self.name,
+            self._rejections_in_row,
+            m.t_s,
+        )
+        self._x[:d] = m.z
+        self._P[:d, :] = 0.0
+        self._P[:, :d] = 0.0
+        self._P[:d, :d] = m.cov
+        if d == 2:
+            self._P[2, 2] = max(self._P[2, 2], (math.pi / 4) ** 2)
+        self._rejections_in_row = 0
+        self.stats["resets"] += 1
+
+    def _estimate(self, t_s: float, x: np.ndarray, P: np.ndarray) -> StateEstimate:
+        c, s = math.cos(x[2]), math.sin(x[2])
+        return StateEstimate(
+            t_s,
+            T_from_xy_yaw(x[0], x[1], x[2], self._z_m),
+            P[:3, :3].copy(),
+            np.array([x[3] * c, x[3] * s, 0.0]),
+        )
+
+
+class ImuOnlyEkf(EkfEstimator):
+    """IMU-only dead reckoning: the same EKF, ignoring every measurement (the reference row of comparisons)."""
+
+    name = "imu_only"
+
+    def step(self, t_s: float, measurement: PoseMeasurement | None = None) -> StateEstimate:
+        return super().step(t_s, None)

@@ -1,0 +1,184 @@
+import math
+
+import numpy as np
+import pytest
+
+from geoloc.config import load_config
+from geoloc.estimation.ekf import EkfConfig, EkfEstimator, ImuOnlyEkf, chi2_quantile, ctra_step
+from geoloc.estimation.interface import InitialState, run_estimator
+from geoloc.metrics import evaluate_trajectory
+from geoloc.sim.imu import ImuNoiseConfig, simulate_imu
+from geoloc.sim.measurements import simulate_pose_measurements
+from geoloc.sim.motion import SpeedProfileConfig, random_drive_motion
+from geoloc.types import ImuSamples, PoseMeasurement
+
+FLAT = SpeedProfileConfig(pitch_per_accel_rad_per_mps2=0.0, roll_per_accel_rad_per_mps2=0.0)
+
+
+def _initial(motion, velocity_known=True):
+    T0 = motion.T_world_body[0]
+    return InitialState(
+        T0,
+        np.diag([0.25, 0.25, math.radians(1.0) ** 2]),
+        motion.velocity_world_mps[0] if velocity_known else None,
+        0.1 if velocity_known else 10.0,
+    )
+
+
+@pytest.fixture(scope="module")
+def noisy_drive():
+    motion = random_drive_motion(31, 180.0)
+    rng = np.random.default_rng(5)
+    imu = simulate_imu(motion, None, ImuNoiseConfig(), rng)
+    return motion, imu, rng
+
+
+@pytest.mark.parametrize("dt", [0.01, 0.7])
+def test_ctra_jacobians_match_finite_differences(dt):
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        x = np.array([*rng.normal(0, 50, 2), rng.uniform(-3, 3), rng.uniform(0, 15), *rng.normal(0, 0.01, 2)])
+        w, a = rng.normal(0, 0.4, 1), rng.normal(0, 1.5, 1)
+        _, F, G = ctra_step(x, w, a, np.array([dt]))
+        eps = 1e-6
+        F_num = np.zeros((6, 6))
+        for j in range(6):
+            d = np.zeros(6)
+            d[j] = eps
+            F_num[:, j] = (ctra_step(x + d, w, a, [dt])[0][0] - ctra_step(x - d, w, a, [dt])[0][0]) / (2 * eps)
+        np.testing.assert_allclose(F[0], F_num, atol=1e-6)
+        G_num = np.zeros((6, 2))
+        G_num[:, 0] = (ctra_step(x, w + eps, a, [dt])[0][0] - ctra_step(x, w - eps, a, [dt])[0][0]) / (2 * eps)
+        G_num[:, 1] = (ctra_step(x, w, a + eps, [dt])[0][0] - ctra_step(x, w, a - eps, [dt])[0][0]) / (2 * eps)
+        np.testing.assert_allclose(G[0], G_num, atol=1e-6)
+
+
+def test_ctra_is_exact_for_constant_inputs():
+    x0 = np.array([1.0, 2.0, 0.3, 5.0, 0.0, 0.0])
+    w, a, T = 0.4, 0.8, 3.0
+    one = ctra_step(x0, [w], [a], [T])[0][0]
+    many = ctra_step(x0, np.full(3000, w), np.full(3000, a), np.full(3000, T / 3000))[0][-1]
+    np.testing.assert_allclose(one, many, atol=1e-9)
+    # fine Euler integration of the same ODE
+    n = 200000
+    s = np.linspace(0, T, n + 1)[:-1] + T / n / 2
+    th, v = 0.3 + w * s, 5.0 + a * s
+    xy = x0[:2] + np.array([np.sum(v * np.cos(th)), np.sum(v * np.sin(th))]) * T / n
+    np.testing.assert_allclose(one[:2], xy, atol=1e-6)
+    # straight line (w = 0 exactly: the series branch)
+    st = ctra_step(np.array([0, 0, 0.0, 2.0, 0, 0]), [0.0], [1.0], [2.0])[0][0]
+    np.testing.assert_allclose(st[:4], [2 * 2 + 0.5 * 4, 0, 0, 4.0], atol=1e-12)
+
+
+def test_chi2_quantile_known_values():
+    assert chi2_quantile(0.95, 1) == pytest.approx(3.841459, rel=1e-6)
+    assert chi2_quantile(0.99, 2) == pytest.approx(-2 * math.log(0.01), rel=1e-6)
+    assert chi2_quantile(0.95, 3) == pytest.approx(7.814728, rel=1e-6)
+    assert chi2_quantile(0.9999, 3) == pytest.approx(21.10751, rel=1e-5)
+
+
+def test_noise_free_dead_reckoning_on_flat_drive_is_exact():
+    motion = random_drive_motion(8, 60.0, FLAT)
+    gt = motion.poses()
+    imu = simulate_imu(motion)
+    causal, _ = run_estimator(ImuOnlyEkf(), imu, [], _initial(motion), 0.0, extra_epochs_t_s=gt.t_s[::10])
+    assert evaluate_trajectory(causal, gt).ape_max_m < 0.5
+
+
+def test_tracks_with_noisy_imu_and_measurements_consistently(noisy_drive):
+    motion, imu, rng = noisy_drive
+    meas = simulate_pose_measurements(motion, 10.0, 0.5, math.radians(0.5), np.random.default_rng(1))
+    ekf = EkfEstimator()
+    causal, final = run_estimator(ekf, imu, meas, _initial(motion), 0.0)
+    r = evaluate_trajectory(causal, motion.poses())
+    assert final is not None and len(causal) == len(meas)
+    assert r.tracked and r.ape_mean_m < 0.4 and r.yaw_mean_deg < 0.3
+    assert 2.0 < np.mean(ekf.nis) < 4.5  # normalised innovations: consistent (3 dof)
+    assert ekf.stats["updates"] > 0.99 * len(meas)
+    # the measurements alone are worse: the filter fuses
+    z_err = [np.linalg.norm(m.xy_m - motion.at([m.t_s]).position_world_m[0, :2]) for m in meas]
+    assert r.ape_mean_m < 0.8 * np.mean(z_err)
+
+
+def test_gate_rejects_outliers(noisy_drive):
+    motion, imu, _ = noisy_drive
+    meas = simulate_pose_measurements(
+        motion, 10.0, 0.5, math.radians(0.5), np.random.default_rng(2), outlier_fraction=0.2
+    )
+    n_out = sum(m.source == "sim_outlier" for m in meas)
+    gated = EkfEstimator()
+    causal, _ = run_estimator(gated, imu, meas, _initial(motion), 0.0)
+    r_gated = evaluate_trajectory(causal, motion.poses())
+    ungated = EkfEstimator(EkfConfig(gate=False))
+    causal, _ = run_estimator(ungated, imu, meas, _initial(motion), 0.0)
+    r_ungated = evaluate_trajectory(causal, motion.poses())
+    assert abs(gated.stats["rejected"] - n_out) < 0.05 * n_out
+    assert r_gated.ape_mean_m < 0.4
+    assert r_ungated.ape_mean_m > 3 * r_gated.ape_mean_m
+
+
+def test_position_only_and_unknown_initial_velocity(noisy_drive):
+    motion, imu, _ = noisy_drive
+    meas = simulate_pose_measurements(motion, 5.0, 0.5, 0.0, np.random.default_rng(3), position_only=True)
+    init = _initial(motion, velocity_known=False)
+    init = InitialState(init.T_world_body, np.diag([1.0, 1.0, 0.3**2]), None, 10.0)
+    causal, _ = run_estimator(EkfEstimator(), imu, meas, init, 0.0)
+    r = evaluate_trajectory(causal, motion.poses())
+    late = r.t_s > 30.0
+    assert np.mean(r.ape_m[late]) < 0.6
+    assert np.mean(np.abs(r.yaw_error_deg[late])) < 1.0
+
+
+def test_imu_gap_is_bridged(noisy_drive):
+    motion, imu, _ = noisy_drive
+    keep = (imu.t_s < 60.0) | (imu.t_s > 62.0)
+    gappy = ImuSamples(imu.t_s[keep], imu.accel_mps2[keep], imu.gyro_radps[keep])
+    meas = simulate_pose_measurements(motion, 10.0, 0.5, math.radians(0.5), np.random.default_rng(4))
+    ekf = EkfEstimator()
+    causal, _ = run_estimator(ekf, gappy, meas, _initial(motion), 0.0)
+    assert ekf.stats["gaps"] == 1
+    r = evaluate_trajectory(causal, motion.poses())
+    assert r.tracked and r.ape_max_m < 3.0
+    # without measurements, bridging the gap costs uncertainty (heading and speed unknown for 2 s)
+    sig = []
+    for samples in (imu, gappy):
+        dr = ImuOnlyEkf()
+        causal, _ = run_estimator(dr, samples, [], _initial(motion), 0.0, extra_epochs_t_s=[59.0, 63.0])
+        sig.append(np.sqrt(causal.cov_xy_yaw[:, 2, 2]))
+    assert sig[1][1] > 2 * sig[0][1] and sig[1][0] == pytest.approx(sig[0][0])
+
+
+def test_dead_reckoning_drift_in_five_minutes():
+    motion = random_drive_motion(12, 300.0)
+    drift = []
+    for seed in range(3):
+        imu = simulate_imu(motion, None, ImuNoiseConfig(), np.random.default_rng(seed))
+        causal, _ = run_estimator(ImuOnlyEkf(), imu, [], _initial(motion), 0.0, extra_epochs_t_s=[300.0])
+        drift.append(evaluate_trajectory(causal, motion.poses()).ape_m[-1])
+    assert 10.0 < np.median(drift) < 1000.0  # "tens to hundreds of metres" (issue 4)
+
+
+def test_predict_changes_nothing_and_order_is_enforced(noisy_drive):
+    motion, imu, _ = noisy_drive
+    ekf = EkfEstimator()
+    with pytest.raises(RuntimeError, match="initialize"):
+        ekf.predict(1.0)
+    ekf.initialize(0.0, _initial(motion))
+    ekf.add_imu(imu.slice_time(0.0, 20.0))
+    p1 = ekf.predict(15.0)
+    p2 = ekf.predict(15.0)
+    np.testing.assert_array_equal(p1.T_world_body, p2.T_world_body)
+    s = ekf.step(15.0)
+    np.testing.assert_allclose(s.T_world_body, p1.T_world_body, atol=1e-12)
+    np.testing.assert_allclose(s.cov_xy_yaw, p1.cov_xy_yaw, atol=1e-12)
+    with pytest.raises(ValueError, match="before"):
+        ekf.step(10.0)
+    z = ekf.predict(16.0)
+    m = PoseMeasurement(16.0, z.xy_yaw[:2], float(z.xy_yaw[2]) + 2 * math.pi, np.eye(3) * 0.01)
+    after = ekf.step(16.0, m)
+    np.testing.assert_allclose(after.xy_yaw, z.xy_yaw, atol=1e-9)  # the yaw innovation is wrapped
+
+
+def test_config_file_loads():
+    cfg = load_config(EkfConfig, "estimators/ekf.yaml", ["gate_probability=0.999"])
+    assert cfg.gate_probability == 0.999 and cfg.max_gap_s == EkfConfig().max_gap_s
