@@ -383,3 +383,11 @@ def test_simulator_rig_round_trips(tmp_path):
         assert got.camera(cam.name).intrinsics == cam.intrinsics
         np.testing.assert_allclose(got.camera(cam.name).T_body_cam, cam.T_body_cam, atol=1e-12)
     np.testing.assert_allclose(got.T_body_lidar, rig.T_body_lidar, atol=1e-12)
+
+
+def test_open_drive_finds_the_writer_output(tmp_path):
+    from geoloc.io.drive import open_drive
+
+    _write_drive(tmp_path, _writer_rig())
+    drive = open_drive(tmp_path)
+    assert drive.name == SEQ and len(drive.frames) == 3 and [c.name for c in drive.rig.cameras][-1] == "cam_3"

@@ -213,3 +213,10 @@ def test_unreadable_image_and_scan(tmp_path):
         drive.frames[1].load_image("cam_2")
     with pytest.raises(ValueError, match=rf"{scan}: 15 bytes is not a whole number"):
         drive.frames[1].load_scan()
+
+
+def test_open_drive_dispatches_to_the_kitti_raw_reader(tmp_path):
+    from geoloc.io.drive import open_drive
+
+    drive = open_drive(kf.write_kitti_raw_drive(tmp_path, n=2))
+    assert drive.name == kf.RAW_DRIVE and len(drive.frames) == 2 and drive.rig.camera("cam_3") is not None
