@@ -1,0 +1,905 @@
+"""The World: a town made queryable at one epoch (ray casting, ground colour and height).
+
+A :class:`World` is built from a :class:`~geoloc.sim.town.Town` for an *epoch*: ``"drive"`` (when the vehicle
+drives) or ``"aerial"`` (when the orthophoto was flown). The two epochs share the town's static layout and
+differ in everything a real orthophoto taken years apart differs in: which parking slots are taken and by which
+cars, where the moving cars are, the season (grass, crops, tree canopies; bare deciduous trees in early spring),
+faded or repainted markings, asphalt tone, and the sun (``sun_dir_world``). See docs/simulator_world.md.
+
+Representation (built for about 1.5 million rays per second on 2 cores; kernels in :mod:`geoloc.sim.raycast`):
+
+- ground: a raster of surface classes (default 0.1 m cells) covering the town and a margin; each class has a
+  height (0, or 0.15 m for sidewalks and curbs, so curb faces are vertical steps), a colour per epoch modulated
+  by procedural noise, a :class:`Material` and a lidar reflectance. Outside the raster: grass at z = 0.
+- objects: analytic primitives (convex polytopes for buildings with flat or gabled roofs, hedges and vehicles;
+  vertical cylinders for trunks; ellipsoids for canopies) in a uniform 2-D grid (default 4 m cells);
+- moving vehicles: boxes placed along their lane paths at the query time ``t_s``.
+
+Frames: everything is in the ``world`` frame (metres, x east, y north, z up, ground at z = 0).
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import dataclass
+from enum import IntEnum
+
+import cv2
+import numpy as np
+
+from geoloc.sim import raycast as rc
+from geoloc.sim.aerial_render import render_aerial_tiles
+from geoloc.sim.town import GroundClass, RoadGraph, Town, polyline_lengths_m, polyline_normals
+
+__all__ = [
+    "Material",
+    "EPOCHS",
+    "RayHits",
+    "WorldConfig",
+    "Vehicles",
+    "MovingVehicles",
+    "World",
+    "render_aerial_tiles",
+]
+
+EPOCHS = ("drive", "aerial")
+
+
+class Material(IntEnum):
+    """Material of a ray hit (``RayHits.material``, uint8). ``NONE``: no hit (sky)."""
+
+    NONE = 0
+    ROAD = 1
+    MARKING = 2
+    SIDEWALK = 3
+    CURB = 4
+    GRASS = 5
+    FIELD = 6
+    PARKING = 7
+    GRAVEL = 8
+    BUILDING_WALL = 9
+    WINDOW = 10
+    ROOF = 11
+    TREE_CANOPY = 12
+    TREE_TRUNK = 13
+    HEDGE = 14
+    VEHICLE = 15
+    VEHICLE_WINDOW = 16
+
+
+#: Lidar reflectance per material (before noise and incidence), in [0, 1].
+REFLECTANCE = {
+    Material.NONE: 0.0,
+    Material.ROAD: 0.12,
+    Material.MARKING: 0.75,
+    Material.SIDEWALK: 0.28,
+    Material.CURB: 0.35,
+    Material.GRASS: 0.42,
+    Material.FIELD: 0.40,
+    Material.PARKING: 0.15,
+    Material.GRAVEL: 0.30,
+    Material.BUILDING_WALL: 0.45,
+    Material.WINDOW: 0.05,
+    Material.ROOF: 0.25,
+    Material.TREE_CANOPY: 0.38,
+    Material.TREE_TRUNK: 0.30,
+    Material.HEDGE: 0.36,
+    Material.VEHICLE: 0.55,
+    Material.VEHICLE_WINDOW: 0.08,
+}
+
+_CLASS_MATERIAL = {
+    GroundClass.GRASS: Material.GRASS,
+    GroundClass.DRY_GRASS: Material.GRASS,
+    GroundClass.FIELD_WHEAT: Material.FIELD,
+    GroundClass.FIELD_SOIL: Material.FIELD,
+    GroundClass.FIELD_GREEN: Material.FIELD,
+    GroundClass.FIELD_RAPESEED: Material.FIELD,
+    GroundClass.ROAD: Material.ROAD,
+    GroundClass.ROAD_PATCH: Material.ROAD,
+    GroundClass.MARKING: Material.MARKING,
+    GroundClass.SIDEWALK: Material.SIDEWALK,
+    GroundClass.CURB: Material.CURB,
+    GroundClass.PARKING: Material.PARKING,
+    GroundClass.GRAVEL: Material.GRAVEL,
+}
+_CLASS_NOISE = {  # relative brightness variation of the ground texture
+    GroundClass.GRASS: 0.22,
+    GroundClass.DRY_GRASS: 0.2,
+    GroundClass.FIELD_WHEAT: 0.12,
+    GroundClass.FIELD_SOIL: 0.18,
+    GroundClass.FIELD_GREEN: 0.15,
+    GroundClass.FIELD_RAPESEED: 0.12,
+    GroundClass.ROAD: 0.12,
+    GroundClass.ROAD_PATCH: 0.08,
+    GroundClass.MARKING: 0.05,
+    GroundClass.SIDEWALK: 0.12,
+    GroundClass.CURB: 0.06,
+    GroundClass.PARKING: 0.12,
+    GroundClass.GRAVEL: 0.25,
+}
+#: Height of the raised ground classes (sidewalk and curb top), metres.
+CURB_HEIGHT_M = 0.15
+
+# Season palettes: linear RGB of ground classes; "summer" is the drive's season.
+_SUMMER = {
+    GroundClass.GRASS: (0.20, 0.33, 0.12),
+    GroundClass.DRY_GRASS: (0.42, 0.40, 0.24),
+    GroundClass.FIELD_WHEAT: (0.58, 0.49, 0.26),
+    GroundClass.FIELD_SOIL: (0.34, 0.26, 0.18),
+    GroundClass.FIELD_GREEN: (0.22, 0.36, 0.12),
+    GroundClass.FIELD_RAPESEED: (0.33, 0.36, 0.16),
+    GroundClass.ROAD: (0.19, 0.19, 0.20),
+    GroundClass.ROAD_PATCH: (0.12, 0.12, 0.13),
+    GroundClass.MARKING: (0.82, 0.82, 0.78),
+    GroundClass.SIDEWALK: (0.47, 0.45, 0.43),
+    GroundClass.CURB: (0.62, 0.61, 0.60),
+    GroundClass.PARKING: (0.27, 0.27, 0.28),
+    GroundClass.GRAVEL: (0.42, 0.39, 0.34),
+}
+_SEASON_GROUND = {
+    "summer": {},
+    "spring": {
+        GroundClass.GRASS: (0.24, 0.42, 0.13),
+        GroundClass.FIELD_WHEAT: (0.22, 0.40, 0.13),
+        GroundClass.FIELD_RAPESEED: (0.78, 0.70, 0.12),
+        GroundClass.FIELD_GREEN: (0.28, 0.44, 0.15),
+        GroundClass.FIELD_SOIL: (0.40, 0.31, 0.21),
+    },
+    "autumn": {
+        GroundClass.GRASS: (0.27, 0.32, 0.14),
+        GroundClass.FIELD_WHEAT: (0.50, 0.44, 0.31),
+        GroundClass.FIELD_RAPESEED: (0.36, 0.28, 0.19),
+        GroundClass.FIELD_GREEN: (0.30, 0.31, 0.14),
+        GroundClass.FIELD_SOIL: (0.30, 0.23, 0.16),
+    },
+    "early_spring": {
+        GroundClass.GRASS: (0.30, 0.33, 0.18),
+        GroundClass.FIELD_WHEAT: (0.27, 0.33, 0.16),
+        GroundClass.FIELD_RAPESEED: (0.25, 0.34, 0.14),
+        GroundClass.FIELD_GREEN: (0.36, 0.30, 0.20),
+        GroundClass.FIELD_SOIL: (0.37, 0.29, 0.21),
+    },
+}
+_AERIAL_SEASONS = ("spring", "autumn", "early_spring")
+_CAR_RGB = np.array(
+    [
+        [0.85, 0.85, 0.84],  # white
+        [0.05, 0.05, 0.06],  # black
+        [0.30, 0.31, 0.33],  # dark grey
+        [0.55, 0.56, 0.58],  # silver
+        [0.10, 0.16, 0.38],  # blue
+        [0.50, 0.06, 0.05],  # red
+        [0.12, 0.22, 0.14],  # green
+        [0.60, 0.45, 0.20],  # beige
+    ]
+)
+_CAR_P = np.array([0.24, 0.2, 0.17, 0.15, 0.1, 0.07, 0.03, 0.04])
+_GLASS_RGB = (0.09, 0.11, 0.13)
+
+
+@dataclass(frozen=True, eq=False)
+class RayHits:
+    """Nearest hits of a batch of rays (arrays are read-only views of the kernel's output).
+
+    Attributes:
+        range_m: (N,) float64 distance along the ray; ``np.inf`` where nothing was hit within the range.
+        point_world_m: (N, 3) float64 hit points (``inf`` where no hit).
+        normal_world: (N, 3) float32 unit surface normals at the hit (zero where no hit).
+        albedo_rgb: (N, 3) float32 linear surface colour in [0, 1] (markings, windows, roof colour...).
+        material: (N,) uint8 :class:`Material` (``NONE`` where no hit).
+        reflectance: (N,) float32 lidar reflectance in [0, 1].
+    """
+
+    range_m: np.ndarray
+    point_world_m: np.ndarray
+    normal_world: np.ndarray
+    albedo_rgb: np.ndarray
+    material: np.ndarray
+    reflectance: np.ndarray
+
+
+@dataclass
+class WorldConfig:
+    """Resolution of the world's acceleration structures.
+
+    Attributes:
+        ground_res_m: cell size of the ground raster (markings are 0.12 m to 0.5 m wide).
+        grid_cell_m: cell size of the object grid.
+        margin_m: ground raster and grid extend this far beyond the town's bounds.
+    """
+
+    ground_res_m: float = 0.1
+    grid_cell_m: float = 4.0
+    margin_m: float = 60.0
+
+
+@dataclass(frozen=True, eq=False)
+class Vehicles:
+    """Parked vehicles of an epoch (oriented boxes standing on the ground).
+
+    Attributes:
+        xy_m: (V, 2) centres; yaw_rad: (V,) headings; size_m: (V, 3) length, width, height; rgb: (V, 3) paint.
+    """
+
+    xy_m: np.ndarray
+    yaw_rad: np.ndarray
+    size_m: np.ndarray
+    rgb: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class MovingVehicles:
+    """Vehicles driving along lane paths at constant speed.
+
+    A vehicle's arc length at time t is ``(s0_m + speed_mps * t) mod length`` along its closed path (random
+    walks over lane centrelines, closed by driving back the way it came), so it is defined for any t.
+
+    Attributes:
+        paths_m: per vehicle, (M, 2) its path polyline.
+        s0_m, speed_mps: (V,) phase and speed.
+        size_m: (V, 3) length, width, height; rgb: (V, 3) paint.
+    """
+
+    paths_m: tuple[np.ndarray, ...]
+    s0_m: np.ndarray
+    speed_mps: np.ndarray
+    size_m: np.ndarray
+    rgb: np.ndarray
+
+    def poses_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (V, 2) and headings (V,) of the vehicles at time ``t_s``."""
+        xy = np.zeros((len(self.s0_m), 2))
+        yaw = np.zeros(len(self.s0_m))
+        for k, path in enumerate(self.paths_m):
+            s = polyline_lengths_m(path)
+            length = s[-1]
+            sk = (self.s0_m[k] + self.speed_mps[k] * t_s) % length
+            i = int(np.clip(np.searchsorted(s, sk) - 1, 0, len(path) - 2))
+            d = path[i + 1] - path[i]
+            seg = max(float(np.hypot(*d)), 1e-9)
+            xy[k] = path[i] + (sk - s[i]) / seg * d
+            yaw[k] = math.atan2(d[1], d[0])
+        return xy, yaw
+
+
+class _PrimBuilder:
+    """Collects primitives into the flat arrays the kernels read."""
+
+    def __init__(self) -> None:
+        self.kind: list[int] = []
+        self.geo: list[list[float]] = []
+        self.shade: list[int] = []
+        self.material: list[int] = []
+        self.rgb: list[np.ndarray] = []
+        self.rgb2: list[np.ndarray] = []
+        self.aux: list[list[float]] = []
+        self.bbox: list[tuple[float, float, float, float, float]] = []
+        self.planes: list[np.ndarray] = []
+        self.plane_kind: list[np.ndarray] = []
+        self.plane_aux: list[np.ndarray] = []
+        self.n_planes = 0
+
+    def _add(self, kind, geo, shade, material, rgb, rgb2, aux, bbox) -> None:
+        self.kind.append(kind)
+        self.geo.append(list(geo) + [0.0] * (8 - len(geo)))
+        self.shade.append(shade)
+        self.material.append(int(material))
+        self.rgb.append(np.asarray(rgb, np.float32))
+        self.rgb2.append(np.asarray(rgb2, np.float32))
+        a = [0.0] * 8
+        for k, v in aux.items():
+            a[k] = v
+        self.aux.append(a)
+        self.bbox.append(bbox)
+
+    def poly(self, planes, kinds, paux, shade, material, rgb, rgb2, aux, bbox) -> None:
+        self._add(rc.KIND_POLY, [self.n_planes, len(planes)], shade, material, rgb, rgb2, aux, bbox)
+        self.planes.append(planes)
+        self.plane_kind.append(kinds)
+        self.plane_aux.append(paux)
+        self.n_planes += len(planes)
+
+    def cylinder(self, cx, cy, r, z0, z1, material, rgb, aux) -> None:
+        self._add(
+            rc.KIND_CYL,
+            [cx, cy, r, z0, z1],
+            rc.SHADE_PLAIN,
+            material,
+            rgb,
+            rgb,
+            aux,
+            (cx - r, cy - r, cx + r, cy + r, z1),
+        )
+
+    def ellipsoid(self, cx, cy, cz, rxy, rz, material, rgb, aux) -> None:
+        self._add(
+            rc.KIND_ELL,
+            [cx, cy, cz, rxy, rz],
+            rc.SHADE_CANOPY,
+            material,
+            rgb,
+            rgb,
+            aux,
+            (cx - rxy, cy - rxy, cx + rxy, cy + rxy, cz + rz),
+        )
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        p = len(self.kind)
+        return {
+            "kind": np.asarray(self.kind, np.int8).reshape(p),
+            "geo": np.asarray(self.geo, np.float64).reshape(p, 8),
+            "shade": np.asarray(self.shade, np.int8).reshape(p),
+            "material": np.asarray(self.material, np.uint8).reshape(p),
+            "rgb": np.asarray(self.rgb, np.float32).reshape(p, 3),
+            "rgb2": np.asarray(self.rgb2, np.float32).reshape(p, 3),
+            "aux": np.asarray(self.aux, np.float64).reshape(p, 8),
+            "bbox": np.asarray(self.bbox, np.float64).reshape(p, 5),
+            "planes": np.concatenate(self.planes).astype(np.float64) if self.planes else np.zeros((0, 4)),
+            "plane_kind": np.concatenate(self.plane_kind).astype(np.int8) if self.planes else np.zeros(0, np.int8),
+            "plane_aux": np.concatenate(self.plane_aux).astype(np.float64) if self.planes else np.zeros((0, 2)),
+        }
+
+
+def _box_planes(cx, cy, yaw, half_l, half_w, z0, z1, top_kind=rc.FACE_TOP, side_kind=rc.FACE_SIDE):
+    """Planes (6, 4), kinds (6,), wall (u0, length) (6, 2) of an oriented box; corners (4, 2)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    a = np.array([c, s])
+    b = np.array([-s, c])
+    ctr = np.array([cx, cy])
+    corners = np.array(
+        [
+            ctr - half_l * a - half_w * b,
+            ctr + half_l * a - half_w * b,
+            ctr + half_l * a + half_w * b,
+            ctr - half_l * a + half_w * b,
+        ]
+    )
+    planes, kinds, paux = [], [], []
+    for n2, h, _, ho in (
+        (a, half_l, b, half_w),
+        (-a, half_l, b, half_w),
+        (b, half_w, a, half_l),
+        (-b, half_w, a, half_l),
+    ):
+        planes.append([n2[0], n2[1], 0.0, float(n2 @ ctr) + h])
+        kinds.append(side_kind)
+        t = np.array([-n2[1], n2[0]])
+        paux.append([float(t @ ctr) - ho, 2.0 * ho])
+    planes.append([0.0, 0.0, 1.0, z1])
+    kinds.append(top_kind)
+    paux.append([0.0, 0.0])
+    planes.append([0.0, 0.0, -1.0, -z0])
+    kinds.append(rc.FACE_BOTTOM)
+    paux.append([0.0, 0.0])
+    return np.array(planes), np.array(kinds, np.int8), np.array(paux), corners
+
+
+def _gabled_planes(cx, cy, yaw, half_l, half_w, eave, ridge):
+    """A box of walls up to the ridge cut by two roof planes sloping from the ridge (along yaw) to the eaves."""
+    planes, kinds, paux, corners = _box_planes(cx, cy, yaw, half_l, half_w, 0.0, ridge)
+    keep = kinds != rc.FACE_TOP
+    planes, kinds, paux = planes[keep], kinds[keep], paux[keep]
+    c, s = math.cos(yaw), math.sin(yaw)
+    b = np.array([-s, c])
+    ctr = np.array([cx, cy])
+    rise = ridge - eave
+    roof = []
+    for sign in (1.0, -1.0):
+        n = np.array([sign * rise * b[0], sign * rise * b[1], half_w])
+        n /= np.linalg.norm(n)
+        p_eave = np.array([*(ctr + sign * half_w * b), eave])
+        roof.append([n[0], n[1], n[2], float(n @ p_eave)])
+    planes = np.vstack([planes, roof])
+    kinds = np.concatenate([kinds, [rc.FACE_TOP, rc.FACE_TOP]]).astype(np.int8)
+    paux = np.vstack([paux, [[0.0, 0.0], [0.0, 0.0]]])
+    return planes, kinds, paux, corners
+
+
+def _car_parts(cx, cy, yaw, length, width, height):
+    """Body box and glass cabin (sloped windscreens) of a car: list of (planes, kinds, paux, z_top)."""
+    body_top = 0.55 * height
+    body = _box_planes(cx, cy, yaw, 0.5 * length, 0.5 * width, 0.18, body_top)
+    c, s = math.cos(yaw), math.sin(yaw)
+    ctr = np.array([cx, cy])
+    a = np.array([c, s])
+    cab = _box_planes(
+        cx - 0.05 * length * c,
+        cy - 0.05 * length * s,
+        yaw,
+        0.3 * length,
+        0.45 * width,
+        body_top,
+        height,
+        top_kind=rc.FACE_TOP,
+        side_kind=rc.FACE_GLASS,
+    )
+    planes, kinds, paux = cab[0].copy(), cab[1].copy(), cab[2].copy()
+    # tilt the front and rear cabin planes into windscreens
+    for k, sign in ((0, 1.0), (1, -1.0)):
+        tilt = math.radians(55.0 if sign > 0 else 35.0)
+        n = np.array([sign * a[0] * math.cos(tilt), sign * a[1] * math.cos(tilt), math.sin(tilt)])
+        p_base = np.array([*(ctr - 0.05 * length * a + sign * 0.36 * length * a), body_top])
+        planes[k] = [n[0], n[1], n[2], float(n @ p_base)]
+    return [(body[0], body[1], body[2], body_top), (planes, kinds, paux, height)]
+
+
+def _stable_seed(*parts) -> int:
+    return zlib.crc32("/".join(map(str, parts)).encode())
+
+
+class World:
+    """A town at one epoch, with ray casting and ground queries (see the module docstring).
+
+    Build it with :meth:`from_town`. Attributes of interest: ``town``, ``epoch``, ``season``,
+    ``sun_dir_world`` (unit vector towards the sun), ``parked`` (:class:`Vehicles`), ``moving``
+    (:class:`MovingVehicles`), ``snapshot_t_s`` (the time the aerial epoch is photographed at), ``bounds_m``.
+    """
+
+    def __init__(self) -> None:  # use from_town
+        raise TypeError("use World.from_town(town, epoch, seed)")
+
+    @classmethod
+    def from_town(cls, town: Town, epoch: str = "drive", seed: int = 0, config: WorldConfig | None = None) -> World:
+        """Builds the world of ``town`` at ``epoch`` (``"drive"`` or ``"aerial"``).
+
+        Args:
+            town: the town.
+            epoch: which time the world shows; the aerial epoch has other cars, another season and sun.
+            seed: varies the epoch's cars and season for the same town (deterministic).
+            config: resolutions.
+        """
+        if epoch not in EPOCHS:
+            raise ValueError(f"epoch={epoch!r}: expected one of {EPOCHS}")
+        self = object.__new__(cls)
+        self.town = town
+        self.epoch = epoch
+        self.seed = int(seed)
+        self.config = config or WorldConfig()
+        rng = np.random.default_rng([town.seed & 0xFFFFFFFF, _stable_seed(epoch), self.seed & 0xFFFFFFFF, 0x3D])
+        self._noise_seed = int(_stable_seed("noise", town.seed) & 0xFFFF)
+        if epoch == "drive":
+            self.season = "summer"
+            az, el = rng.uniform(-math.pi, math.pi), math.radians(rng.uniform(30.0, 60.0))
+            self.snapshot_t_s = 0.0
+        else:
+            self.season = _AERIAL_SEASONS[int(rng.integers(len(_AERIAL_SEASONS)))]
+            # flown near midday: sun roughly from the south
+            az = math.radians(-90.0 + rng.uniform(-35.0, 35.0))
+            el = math.radians({"spring": 52.0, "autumn": 34.0, "early_spring": 40.0}[self.season] + rng.uniform(-5, 5))
+            self.snapshot_t_s = float(rng.uniform(0.0, 3600.0))
+        self.sun_dir_world = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+        self._build_ground_tables(rng)
+        self._rasterise_ground()
+        self.parked = self._make_parked(rng)
+        self.moving = self._make_moving(rng)
+        self._build_objects(rng)
+        return self
+
+    # ------------------------------------------------------------------ construction
+
+    @property
+    def max_height_m(self) -> float:
+        """An upper bound of every object's height (the top of the object grid), metres."""
+        return float(self._grid_meta[5])
+
+    @property
+    def bounds_m(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax) of the town area (the raster extends ``config.margin_m`` beyond)."""
+        return self.town.bounds_m
+
+    def _build_ground_tables(self, rng: np.random.Generator) -> None:
+        n = len(GroundClass)
+        pal = dict(_SUMMER)
+        pal.update(_SEASON_GROUND[self.season])
+        rgb = np.zeros((n, 3), np.float32)
+        for c in GroundClass:
+            rgb[c] = pal.get(c, (0.5, 0.5, 0.5))
+        if self.epoch == "aerial":
+            # other years: asphalt aged or renewed, markings repainted or faded
+            rgb[[GroundClass.ROAD, GroundClass.PARKING]] *= rng.uniform(0.8, 1.25)
+            rgb[GroundClass.MARKING] *= rng.uniform(0.8, 1.0)
+        self.cls_rgb = rgb
+        self.cls_height = np.zeros(n, np.float64)
+        self.cls_height[[GroundClass.SIDEWALK, GroundClass.CURB]] = CURB_HEIGHT_M
+        self.cls_material = np.array([_CLASS_MATERIAL[GroundClass(c)] for c in range(n)], np.uint8)
+        self.cls_reflect = np.array([REFLECTANCE[Material(m)] for m in self.cls_material], np.float32)
+        self.cls_noise = np.array([_CLASS_NOISE[GroundClass(c)] for c in range(n)], np.float64)
+
+    def _rasterise_ground(self) -> None:
+        cfg = self.config
+        x0, y0, x1, y1 = self.town.bounds_m
+        m = cfg.margin_m
+        # cover the town and its margin, and every feature (roads run past the town's edge), and its objects
+        pts = [np.array([[x0 - m, y0 - m], [x1 + m, y1 + m]])] + [g.points_m for g in self.town.ground]
+        pts += [b.footprint_m() for b in self.town.buildings] + [t.xy_m[None] for t in self.town.trees]
+        allp = np.vstack(pts)
+        lo = allp.min(axis=0) - 10.0
+        hi = allp.max(axis=0) + 10.0
+        self._gx0, self._gy0 = float(lo[0]), float(lo[1])
+        res = cfg.ground_res_m
+        w = int(math.ceil((hi[0] - lo[0]) / res))
+        h = int(math.ceil((hi[1] - lo[1]) / res))
+        if max(w, h) > 32000:
+            raise ValueError(f"WorldConfig.ground_res_m={res}: ground raster {w}x{h} exceeds 32000 cells a side")
+        img = np.full((h, w), int(GroundClass.GRASS), np.uint8)
+        shift = 3
+        one = 1 << shift
+        for g in self.town.ground:
+            # cv2 puts pixel centres at integer coordinates (cell i spans [x0 + i res, x0 + (i + 1) res)) and fills
+            # the pixels whose centres lie on or inside a polygon: shrink outlines by half a pixel
+            px = (g.points_m - [self._gx0, self._gy0]) / res - 0.5
+            if g.width_m > 0:
+                half = max(0.5 * g.width_m / res - 0.5, 0.3)
+                nrm = polyline_normals(px)
+                poly = np.vstack([px + half * nrm, (px - half * nrm)[::-1]])
+                cv2.fillPoly(img, [np.round(poly * one).astype(np.int32)], int(g.cls), cv2.LINE_8, shift)
+                if g.round_caps:
+                    for end in (px[0], px[-1]):
+                        c = tuple(int(v) for v in np.round(end * one))
+                        cv2.circle(img, c, int(round(half * one)), int(g.cls), -1, cv2.LINE_8, shift)
+            else:
+                cv2.fillPoly(img, [np.round(px * one).astype(np.int32)], int(g.cls), cv2.LINE_8, shift)
+        self.ground_cls = img
+        self._gmeta = np.array([self._gx0, self._gy0, res, w, h, CURB_HEIGHT_M], np.float64)
+
+    def _make_parked(self, rng: np.random.Generator) -> Vehicles:
+        slots = self.town.parking_slots
+        occ = self.town.config.parked_occupancy
+        take = rng.random(len(slots.yaw_rad)) < occ
+        n = int(take.sum())
+        size, rgb = _car_looks(rng, n)
+        jitter = rng.normal(0.0, 0.15, (n, 2))
+        yaw = slots.yaw_rad[take] + rng.normal(0.0, 0.03, n)
+        yaw = np.where(slots.in_lot[take] & (rng.random(n) < 0.5), yaw + math.pi, yaw)  # nose in or out
+        return Vehicles(slots.xy_m[take] + jitter, yaw, size, rgb)
+
+    def _make_moving(self, rng: np.random.Generator) -> MovingVehicles:
+        roads = self.town.roads
+        x0, y0, x1, y1 = self.town.bounds_m
+        n = int(round(self.town.config.moving_vehicles_per_km2 * (x1 - x0) * (y1 - y0) / 1e6))
+        paths, s0, speed = [], [], []
+        for _ in range(n):
+            path = _random_lane_walk(roads, rng, n_edges=12)
+            fwd = polyline_lengths_m(path)[-1]
+            paths.append(path)
+            s0.append(rng.uniform(0.0, fwd))
+            speed.append(rng.uniform(5.0, 13.0))
+        size, rgb = _car_looks(rng, n)
+        return MovingVehicles(tuple(paths), np.array(s0), np.array(speed), size, rgb)
+
+    def _build_objects(self, rng: np.random.Generator) -> None:
+        pb = _PrimBuilder()
+        wall_refl = REFLECTANCE[Material.BUILDING_WALL]
+        for b in self.town.buildings:
+            hl, hw = 0.5 * b.size_m[0], 0.5 * b.size_m[1]
+            if b.roof == "gabled":
+                planes, kinds, paux, corners = _gabled_planes(
+                    *b.center_m, b.yaw_rad, hl, hw, b.eave_height_m, b.height_m
+                )
+            else:
+                planes, kinds, paux, corners = _box_planes(*b.center_m, b.yaw_rad, hl, hw, 0.0, b.height_m)
+            aux = {
+                0: b.floor_height_m,
+                1: b.window_w_m,
+                2: b.window_h_m,
+                3: b.window_spacing_m,
+                4: b.eave_height_m,
+                5: wall_refl,
+                6: float(b.shopfront),
+            }
+            pb.poly(
+                planes,
+                kinds,
+                paux,
+                rc.SHADE_BUILDING,
+                Material.BUILDING_WALL,
+                b.wall_rgb,
+                b.roof_rgb,
+                aux,
+                (*corners.min(0), *corners.max(0), b.height_m),
+            )
+        season = self.season
+        trunk_rgb = np.array([0.23, 0.18, 0.13])
+        for t in self.town.trees:
+            mid = 0.5 * (t.canopy_bottom_m + t.canopy_top_m)
+            bare = season == "early_spring" and not t.conifer
+            pb.cylinder(
+                *t.xy_m,
+                t.trunk_radius_m,
+                0.0,
+                mid,
+                Material.TREE_TRUNK,
+                trunk_rgb * rng.uniform(0.8, 1.2),
+                {5: REFLECTANCE[Material.TREE_TRUNK], 7: 0.1},
+            )
+            rgb = _canopy_colour(t.canopy_rgb, season, t.conifer, rng)
+            shrink = 0.75 if bare else 1.0
+            pb.ellipsoid(
+                *t.xy_m,
+                mid,
+                t.canopy_radius_m * shrink,
+                0.5 * (t.canopy_top_m - t.canopy_bottom_m) * shrink,
+                Material.TREE_CANOPY,
+                rgb,
+                {5: REFLECTANCE[Material.TREE_CANOPY], 7: 0.35},
+            )
+        hedge_scale = {
+            "summer": (1.0, 1.0, 1.0),
+            "spring": (1.1, 1.2, 1.0),
+            "autumn": (1.3, 1.0, 0.8),
+            "early_spring": (1.5, 1.1, 1.2),
+        }[season]
+        for hg in self.town.hedges:
+            rgb = np.clip(hg.rgb * hedge_scale, 0, 1)
+            for p, q in zip(hg.points_m[:-1], hg.points_m[1:], strict=True):
+                d = q - p
+                ln = float(np.hypot(*d))
+                if ln < 0.2:
+                    continue
+                ctr = 0.5 * (p + q)
+                planes, kinds, paux, corners = _box_planes(
+                    *ctr, math.atan2(d[1], d[0]), 0.5 * ln, 0.5 * hg.width_m, 0.0, hg.height_m
+                )
+                pb.poly(
+                    planes,
+                    kinds,
+                    paux,
+                    rc.SHADE_PLAIN,
+                    Material.HEDGE,
+                    rgb,
+                    rgb,
+                    {5: REFLECTANCE[Material.HEDGE], 7: 0.25},
+                    (*corners.min(0), *corners.max(0), hg.height_m),
+                )
+        pk = self.parked
+        glass = np.array(_GLASS_RGB)
+        for k in range(len(pk.yaw_rad)):
+            for planes, kinds, paux, ztop in _car_parts(*pk.xy_m[k], pk.yaw_rad[k], *pk.size_m[k]):
+                r = 0.5 * math.hypot(pk.size_m[k, 0], pk.size_m[k, 1])
+                x, y = pk.xy_m[k]
+                pb.poly(
+                    planes,
+                    kinds,
+                    paux,
+                    rc.SHADE_VEHICLE,
+                    Material.VEHICLE,
+                    pk.rgb[k],
+                    glass,
+                    {5: REFLECTANCE[Material.VEHICLE]},
+                    (x - r, y - r, x + r, y + r, ztop),
+                )
+        arr = pb.arrays()
+        self._prims = arr
+        self._build_grid(arr["bbox"])
+        self._material_table = np.array(
+            [
+                Material.WINDOW,
+                Material.ROOF,
+                *_GLASS_RGB,
+                REFLECTANCE[Material.WINDOW],
+                Material.VEHICLE_WINDOW,
+                REFLECTANCE[Material.VEHICLE_WINDOW],
+                Material.VEHICLE,
+                REFLECTANCE[Material.VEHICLE],
+            ],
+            np.float64,
+        )
+
+    def _build_grid(self, bbox: np.ndarray) -> None:
+        cs = self.config.grid_cell_m
+        x0, y0 = self._gx0, self._gy0
+        nx = int(math.ceil(self._gmeta[3] * self._gmeta[2] / cs))
+        ny = int(math.ceil(self._gmeta[4] * self._gmeta[2] / cs))
+        i0 = np.clip(np.floor((bbox[:, 0] - x0) / cs).astype(np.int64), 0, nx - 1)
+        i1 = np.clip(np.floor((bbox[:, 2] - x0) / cs).astype(np.int64), 0, nx - 1)
+        j0 = np.clip(np.floor((bbox[:, 1] - y0) / cs).astype(np.int64), 0, ny - 1)
+        j1 = np.clip(np.floor((bbox[:, 3] - y0) / cs).astype(np.int64), 0, ny - 1)
+        cells, items = [], []
+        for p in range(len(bbox)):
+            jj, ii = np.mgrid[j0[p] : j1[p] + 1, i0[p] : i1[p] + 1]
+            c = (jj * nx + ii).ravel()
+            cells.append(c)
+            items.append(np.full(len(c), p, np.int32))
+        cells_a = np.concatenate(cells) if cells else np.zeros(0, np.int64)
+        items_a = np.concatenate(items) if items else np.zeros(0, np.int32)
+        order = np.argsort(cells_a, kind="stable")
+        cells_a, items_a = cells_a[order], items_a[order]
+        counts = np.bincount(cells_a, minlength=nx * ny)
+        self._cell_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self._cell_items = items_a.astype(np.int32)
+        ztop = np.zeros(nx * ny, np.float64)
+        if len(cells_a):
+            np.maximum.at(ztop, cells_a, bbox[items_a, 4])
+        self._cell_ztop = ztop
+        zmax = float(bbox[:, 4].max()) + 0.01 if len(bbox) else 0.0
+        self._grid_meta = np.array([x0, y0, cs, nx, ny, max(zmax, 3.0)], np.float64)
+
+    # ------------------------------------------------------------------ queries
+
+    def _dynamic(self, t_s: float | None, box_xy: tuple[np.ndarray, np.ndarray] | None, radius_m: float):
+        """Kernel arrays of the moving vehicles at ``t_s`` (none for ``t_s=None``) within ``radius_m`` of the
+        box (lo (2,), hi (2,)) of the ray origins."""
+        empty = (
+            np.zeros((0, 6)),
+            np.zeros((0, 4)),
+            np.zeros(0, np.int8),
+            np.zeros((0, 3), np.float32),
+            np.zeros((0, 3), np.float32),
+        )
+        mv = self.moving
+        if t_s is None or len(mv.s0_m) == 0:
+            return empty
+        xy, yaw = mv.poses_at(float(t_s))
+        sel = np.arange(len(yaw))
+        if box_xy is not None:
+            gap = np.maximum(np.maximum(box_xy[0] - xy, xy - box_xy[1]), 0.0)
+            sel = np.flatnonzero(np.hypot(gap[:, 0], gap[:, 1]) <= radius_m + 5.0)
+        geo, planes, kinds, rgb, rgb2 = [], [], [], [], []
+        nq = 0
+        for k in sel:
+            for pl, kd, _, ztop in _car_parts(*xy[k], yaw[k], *mv.size_m[k]):
+                r = 0.5 * math.sqrt(mv.size_m[k, 0] ** 2 + mv.size_m[k, 1] ** 2 + ztop**2)
+                geo.append([nq, len(pl), xy[k, 0], xy[k, 1], 0.5 * ztop, r])
+                planes.append(pl)
+                kinds.append(kd)
+                rgb.append(mv.rgb[k])
+                rgb2.append(_GLASS_RGB)
+                nq += len(pl)
+        if not geo:
+            return empty
+        return (
+            np.array(geo, np.float64),
+            np.concatenate(planes),
+            np.concatenate(kinds).astype(np.int8),
+            np.array(rgb, np.float32),
+            np.array(rgb2, np.float32),
+        )
+
+    def raycast(
+        self, origins_world: np.ndarray, dirs_world: np.ndarray, max_range_m: float, t_s: float | None = None
+    ) -> RayHits:
+        """Nearest surface along each ray.
+
+        Args:
+            origins_world: (N, 3) ray origins, world metres (a broadcast view is fine).
+            dirs_world: (N, 3) unit directions in the world frame.
+            max_range_m: hits farther than this are reported as misses.
+            t_s: time for the moving vehicles; ``None`` leaves them out (static scene only).
+
+        Returns:
+            :class:`RayHits` for the N rays.
+        """
+        o = np.ascontiguousarray(origins_world, dtype=np.float64)
+        d = np.ascontiguousarray(dirs_world, dtype=np.float64)
+        if o.ndim != 2 or o.shape[1] != 3 or d.shape != o.shape:
+            raise ValueError(f"raycast: origins {o.shape} and dirs {d.shape} must both be (N, 3)")
+        n = len(o)
+        box = (o[:, :2].min(axis=0), o[:, :2].max(axis=0)) if n else None
+        dyn = self._dynamic(t_s, box, float(max_range_m))
+        out_t = np.empty(n, np.float64)
+        out_p = np.empty((n, 3), np.float64)
+        out_n = np.empty((n, 3), np.float32)
+        out_rgb = np.empty((n, 3), np.float32)
+        out_mat = np.empty(n, np.uint8)
+        out_refl = np.empty(n, np.float32)
+        pr = self._prims
+        rc.cast_rays(
+            o,
+            d,
+            float(max_range_m),
+            self._gmeta,
+            self.ground_cls,
+            self.cls_height,
+            self.cls_rgb,
+            self.cls_material,
+            self.cls_reflect,
+            self.cls_noise,
+            self._grid_meta,
+            self._cell_start,
+            self._cell_items,
+            self._cell_ztop,
+            pr["kind"],
+            pr["geo"],
+            pr["planes"],
+            pr["plane_kind"],
+            pr["plane_aux"],
+            pr["shade"],
+            pr["material"],
+            pr["rgb"],
+            pr["rgb2"],
+            pr["aux"],
+            *dyn,
+            self._material_table,
+            self._noise_seed,
+            out_t,
+            out_p,
+            out_n,
+            out_rgb,
+            out_mat,
+            out_refl,
+        )
+        miss = out_t >= rc.FAR
+        out_t[miss] = np.inf
+        out_p[miss] = np.inf
+        return RayHits(out_t, out_p, out_n, out_rgb, out_mat, out_refl)
+
+    def ground_albedo(self, xy_m: np.ndarray) -> np.ndarray:
+        """Ground colour (the epoch's, with texture; objects ignored) at world points, (N, 2) -> (N, 3) float32."""
+        return self._ground(xy_m)[2]
+
+    def ground_class(self, xy_m: np.ndarray) -> np.ndarray:
+        """:class:`~geoloc.sim.town.GroundClass` of the ground at world points, (N, 2) -> (N,) uint8."""
+        return self._ground(xy_m)[0]
+
+    def surface_height_m(self, xy_m: np.ndarray, include_objects: bool = False) -> np.ndarray:
+        """Height of the ground (0, or the curb height on sidewalks and curbs) at world points, (N, 2) -> (N,).
+
+        With ``include_objects`` the top of whatever is there (roofs, canopies, cars) by a ray cast downwards.
+        """
+        if include_objects:
+            xy = np.asarray(xy_m, np.float64).reshape(-1, 2)
+            top = float(self._grid_meta[5]) + 1.0
+            o = np.column_stack([xy, np.full(len(xy), top)])
+            d = np.broadcast_to(np.array([0.0, 0.0, -1.0]), o.shape)
+            return top - self.raycast(o, d, top + 1.0).range_m
+        return self._ground(xy_m)[1]
+
+    def _ground(self, xy_m: np.ndarray):
+        xy = np.ascontiguousarray(np.asarray(xy_m, np.float64).reshape(-1, 2))
+        n = len(xy)
+        cls_ = np.empty(n, np.uint8)
+        h = np.empty(n, np.float64)
+        rgb = np.empty((n, 3), np.float32)
+        rc.ground_lookup(
+            xy,
+            self._gmeta,
+            self.ground_cls,
+            self.cls_height,
+            self.cls_rgb,
+            self.cls_noise,
+            self._noise_seed,
+            cls_,
+            h,
+            rgb,
+        )
+        return cls_, h, rgb
+
+
+def _car_looks(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sizes (n, 3) and paints (n, 3) of n cars (a few vans)."""
+    van = rng.random(n) < 0.1
+    length = np.where(van, rng.uniform(5.0, 6.0, n), rng.uniform(3.9, 4.9, n))
+    width = np.where(van, rng.uniform(1.95, 2.1, n), rng.uniform(1.7, 1.9, n))
+    height = np.where(van, rng.uniform(2.0, 2.5, n), rng.uniform(1.4, 1.6, n))
+    rgb = _CAR_RGB[rng.choice(len(_CAR_RGB), size=n, p=_CAR_P)] * rng.uniform(0.9, 1.1, (n, 1))
+    return np.column_stack([length, width, height]), np.clip(rgb, 0, 1).astype(np.float32)
+
+
+def _canopy_colour(rgb: np.ndarray, season: str, conifer: bool, rng: np.random.Generator) -> np.ndarray:
+    if conifer or season == "summer":
+        return rgb
+    if season == "spring":
+        return np.clip(rgb * np.array([1.25, 1.35, 1.0]), 0, 1)
+    if season == "autumn":
+        turn = rng.uniform(0.2, 0.9)
+        return np.clip((1 - turn) * rgb + turn * np.array([0.50, 0.30, 0.08]) * rng.uniform(0.7, 1.2), 0, 1)
+    return np.array([0.30, 0.26, 0.22]) * rng.uniform(0.85, 1.15)  # bare branches in early spring
+
+
+def _random_lane_walk(roads: RoadGraph, rng: np.random.Generator, n_edges: int) -> np.ndarray:
+    """A closed path: a random walk of lane centrelines and the same walk back (right-hand traffic)."""
+    e = int(rng.integers(len(roads.edges)))
+    fwd = bool(rng.random() < 0.5)
+    steps: list[tuple[int, bool]] = []
+    for _ in range(n_edges):
+        steps.append((e, fwd))
+        node = roads.edges[e].j if fwd else roads.edges[e].i
+        nbrs = [(k, o) for k, o in roads.neighbours(node) if k != e] or roads.neighbours(node)
+        k, _ = nbrs[int(rng.integers(len(nbrs)))]
+        fwd = roads.edges[k].i == node
+        e = k
+    out = [roads.lane_centreline(k, f) for k, f in steps]
+    out += [roads.lane_centreline(k, not f) for k, f in reversed(steps)]
+    return np.vstack(out)
