@@ -117,7 +117,11 @@ class Isam2Config:
         relinearize_threshold: ISAM2Params.relinearizeThreshold.
         relinearize_skip: ISAM2Params.relinearizeSkip.
         extra_updates: extra ``update()`` calls per epoch (more relinearisation, more cost).
+        factorization: ``QR`` (robust to the wide range of information, from loose sigmas to the tight bias
+            random walk) or ``CHOLESKY`` (faster, trips gtsam 4.3's conditioning check more easily).
         causal_covariance: compute the marginal covariance of each new state (needed by registration).
+        smoothed_covariance: compute the marginal of each state as it leaves the window (about 3 ms each on a
+            500-state window); otherwise it keeps its causal covariance.
         fallback_cov_inflation: on an IndeterminantLinearSystem, the smoother is re-seeded from the last good
             estimate with its covariance multiplied by this.
     """
@@ -126,7 +130,9 @@ class Isam2Config:
     relinearize_threshold: float = 0.01
     relinearize_skip: int = 1
     extra_updates: int = 0
+    factorization: str = "QR"
     causal_covariance: bool = True
+    smoothed_covariance: bool = False
     fallback_cov_inflation: float = 4.0
 
 

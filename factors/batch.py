@@ -1,0 +1,220 @@
+"""Batch smoothing of a full drive: Levenberg-Marquardt over the same graph as online iSAM2, built once in bulk.
+
+As an Estimator, :class:`BatchSmoother` records epochs while it is stepped (IMU preintegrated between epochs,
+measurements kept) and returns the IMU prediction as its "causal" state; :meth:`BatchSmoother.smooth` (called
+by ``final_trajectory``) builds the whole graph, optimises it and computes marginal covariances. Initial values:
+dead reckoning from the previous epoch's initial value, reset to each measurement (position, and yaw when
+measured). :meth:`BatchSmoother.second_pass` takes a callable that turns the smoothed trajectory into new
+measurements (re-registration around it) and smooths again from the first solution.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from factors.config import BatchEstimatorConfig
+from factors.graph import GraphBuilder, NavEstimate, X, insert_state, state_from_values
+from factors.imu import ImuBuffer
+from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
+from geoloc.geometry import rot_z, yaw_of_R
+from geoloc.types import ImuSamples, PoseMeasurement
+
+__all__ = ["BatchSmoother", "BatchResult", "Remeasure"]
+
+log = logging.getLogger(__name__)
+
+#: the second-pass hook: smoothed trajectory -> the new measurements (each at an existing epoch time)
+Remeasure = Callable[[Trajectory], Sequence[PoseMeasurement]]
+
+
+@dataclass(frozen=True, eq=False)
+class BatchResult:
+    """One smoothing run.
+
+    Attributes:
+        trajectory: smoothed states at every epoch (with x, y, yaw marginal covariances unless disabled).
+        iterations: LM iterations.
+        initial_error: graph error at the initial values.
+        final_error: graph error at the solution.
+        optimize_s: time spent in LM, seconds.
+        covariance_s: time spent computing marginals, seconds.
+        values: the solution (gtsam.Values).
+    """
+
+    trajectory: Trajectory
+    iterations: int
+    initial_error: float
+    final_error: float
+    optimize_s: float
+    covariance_s: float
+    values: gtsam.Values
+
+
+class BatchSmoother(Estimator):
+    """Levenberg-Marquardt smoothing of a full drive (implements geoloc.estimation.interface.Estimator).
+
+    Args:
+        cfg: graph and optimiser config.
+        T_body_imu: the IMU's pose in the body frame, shape (4, 4), or None for identity.
+    """
+
+    name = "batch"
+
+    def __init__(self, cfg: BatchEstimatorConfig | None = None, T_body_imu: np.ndarray | None = None):
+        self.cfg = cfg or BatchEstimatorConfig()
+        self.T_body_imu = T_body_imu
+        self.result: BatchResult | None = None
+
+    # ------------------------------------------------------------------ interface
+
+    def initialize(self, t0_s: float, initial: InitialState) -> None:
+        self._builder = GraphBuilder(self.cfg.graph, self.T_body_imu)
+        self._prior_graph, _, state = self._builder.initial(t0_s, initial)
+        self._imu = ImuBuffer(self._builder.params, t0_s, self.cfg.graph.imu.max_gap_s)
+        self._t_s = [float(t0_s)]
+        self._pims: list = [None]
+        self._measurements: list[PoseMeasurement | None] = [None]
+        self._guess: list[NavEstimate] = [state]
+        self._causal: list[StateEstimate] = [state.to_state(None, initial.cov_xy_yaw)]
+        self.result = None
+
+    def add_imu(self, samples: ImuSamples) -> None:
+        self._imu.add(samples)
+
+    def predict(self, t_s: float) -> StateEstimate:
+        pim = self._builder.new_pim(self._guess[-1].bias)
+        self._imu.integrate_to(pim, t_s, consume=False)
+        return self._guess[-1].predict(pim, t_s).to_state(None)
+
+    def step(self, t_s: float, measurement: PoseMeasurement | None = None) -> StateEstimate:
+        t_s = float(t_s)
+        if t_s <= self._t_s[-1]:
+            raise ValueError(f"batch epoch at t={t_s:.6f} s is not after the previous one ({self._t_s[-1]:.6f} s)")
+        pim = self._builder.new_pim(gtsam.imuBias.ConstantBias())
+        self._imu.integrate_to(pim, t_s)
+        predicted = self._guess[-1].predict(pim, t_s)
+        self._causal.append(predicted.to_state(None))
+        self._t_s.append(t_s)
+        self._pims.append(pim)
+        self._measurements.append(measurement)
+        self._guess.append(_snap(predicted, measurement))
+        self.result = None
+        return self._causal[-1]
+
+    def causal_trajectory(self) -> Trajectory:
+        """The IMU predictions made while stepping (a batch smoother has no causal estimate of its own)."""
+        return Trajectory.from_states(self._causal, "batch_prediction")
+
+    def final_trajectory(self) -> Trajectory:
+        if self.result is None:
+            self.smooth()
+        assert self.result is not None
+        return self.result.trajectory
+
+    # ------------------------------------------------------------------ smoothing
+
+    def smooth(self, initial_values: gtsam.Values | None = None) -> BatchResult:
+        """Builds the graph of every epoch and optimises it (and the non-holonomic refreezing passes)."""
+        values = initial_values if initial_values is not None else self._initial_values()
+        passes = 1 + (self.cfg.batch.nonholonomic_passes if self.cfg.graph.constraints.nonholonomic else 0)
+        t_opt = 0.0
+        for p in range(passes):
+            graph = self._build_graph(values if p > 0 else None)
+            t0 = time.perf_counter()
+            initial_error = graph.error(values)
+            params = gtsam.LevenbergMarquardtParams()
+            params.setMaxIterations(self.cfg.batch.max_iterations)
+            params.setRelativeErrorTol(self.cfg.batch.relative_error_tol)
+            optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+            values = optimizer.optimize()
+            t_opt += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        states = self._states(graph, values)
+        t_cov = time.perf_counter() - t0
+        self.result = BatchResult(
+            trajectory=Trajectory.from_states(states, "batch"),
+            iterations=int(optimizer.iterations()),
+            initial_error=float(initial_error),
+            final_error=float(graph.error(values)),
+            optimize_s=t_opt,
+            covariance_s=t_cov,
+            values=values,
+        )
+        log.info(
+            "batch: %d epochs, %d LM iterations, error %.4g -> %.4g, %.2f s (+%.2f s covariances)",
+            len(self._t_s),
+            self.result.iterations,
+            initial_error,
+            self.result.final_error,
+            t_opt,
+            t_cov,
+        )
+        return self.result
+
+    def second_pass(self, remeasure: Remeasure) -> BatchResult:
+        """Re-measures around the smoothed trajectory and smooths again.
+
+        Args:
+            remeasure: receives the smoothed trajectory, returns the new measurements; each must be at an
+                epoch time (within 1 us); epochs without one have no measurement in the second pass.
+
+        Raises:
+            ValueError: a new measurement that is not at an epoch.
+        """
+        first = self.result or self.smooth()
+        new = list(remeasure(first.trajectory))
+        t = np.asarray(self._t_s)
+        measurements: list[PoseMeasurement | None] = [None] * len(t)
+        for m in new:
+            i = int(np.argmin(np.abs(t - m.t_s)))
+            if abs(t[i] - m.t_s) > 1e-6:
+                raise ValueError(f"second pass: measurement at t={m.t_s:.6f} s is not at an epoch of the drive")
+            measurements[i] = m
+        self._measurements = measurements
+        return self.smooth(first.values)
+
+    def _build_graph(self, linearisation: gtsam.Values | None) -> gtsam.NonlinearFactorGraph:
+        """The full graph; frozen directions (non-holonomic) come from ``linearisation`` or the initial guess."""
+        graph = gtsam.NonlinearFactorGraph()
+        graph.push_back(self._prior_graph)
+        for k in range(1, len(self._t_s)):
+            ref = state_from_values(linearisation, k, self._t_s[k]) if linearisation is not None else self._guess[k]
+            graph.push_back(self._builder.epoch(k, self._pims[k], self._measurements[k], ref))
+        return graph
+
+    def _initial_values(self) -> gtsam.Values:
+        values = gtsam.Values()
+        for k, state in enumerate(self._guess):
+            insert_state(values, k, state)
+        return values
+
+    def _states(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> list[StateEstimate]:
+        marginals = None
+        if self.cfg.batch.covariance:
+            try:
+                marginals = gtsam.Marginals(graph, values)
+            except RuntimeError as e:
+                log.warning("batch: marginal covariances failed (%s); returning NaN covariances", e)
+        out = []
+        for k, t in enumerate(self._t_s):
+            cov = np.asarray(marginals.marginalCovariance(X(k))) if marginals is not None else None
+            out.append(state_from_values(values, k, t).to_state(cov))
+        return out
+
+
+def _snap(predicted: NavEstimate, measurement: PoseMeasurement | None) -> NavEstimate:
+    """The initial value at an epoch: the prediction, moved to the measured position (and yaw when measured)."""
+    if measurement is None:
+        return predicted
+    T = predicted.pose.matrix().copy()
+    T[:2, 3] = measurement.xy_m
+    if measurement.has_yaw:
+        dyaw = float(measurement.yaw_rad) - float(yaw_of_R(T[:3, :3]))
+        T[:3, :3] = rot_z(dyaw) @ T[:3, :3]
+    return NavEstimate(predicted.t_s, gtsam.Pose3(T), predicted.velocity_world_mps, predicted.bias)

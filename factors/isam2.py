@@ -1,0 +1,228 @@
+"""Online smoothing by iSAM2 over a fixed lag (``gtsam.IncrementalFixedLagSmoother``).
+
+At each epoch the IMU since the previous epoch is preintegrated into a ``CombinedImuFactor``; it, the
+measurement factor and the weak constraints (:mod:`factors.graph`) are added with the IMU-predicted state as the
+initial value, iSAM2 updates, and the new state (with its x, y, yaw marginal) is the causal estimate.
+
+Bounded cost: states older than ``lag_s`` are marginalised out (their last estimate and covariance are kept as
+the smoothed result), so the per-update cost depends on the window, not on the length of the drive.
+
+Fallback: when an update throws (``IndeterminantLinearSystemException``, raised as RuntimeError by gtsam 4.3's
+stricter conditioning checks), the smoother is re-seeded: a fresh one starts from the last good state, with
+priors from its marginal covariance (inflated by ``fallback_cov_inflation``), and the failed epoch is added
+again; if that fails too, it is added once more without its measurement. Every fallback is logged (warning) and
+listed in :attr:`Isam2Estimator.fallbacks`; the drive is never lost.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+
+import gtsam
+import numpy as np
+
+from factors.config import Isam2EstimatorConfig
+from factors.graph import B, GraphBuilder, NavEstimate, V, X, insert_state
+from factors.imu import ImuBuffer
+from factors.noise import diagonal_sigmas, xy_yaw_cov_of_pose_cov
+from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
+from geoloc.types import ImuSamples, PoseMeasurement
+
+__all__ = ["Isam2Estimator"]
+
+log = logging.getLogger(__name__)
+
+_INFINITE_LAG_S = 1e15
+
+
+class Isam2Estimator(Estimator):
+    """Online fixed-lag iSAM2 (implements geoloc.estimation.interface.Estimator).
+
+    Args:
+        cfg: graph and smoother config.
+        T_body_imu: the IMU's pose in the body frame, shape (4, 4), or None for identity.
+    """
+
+    name = "isam2"
+
+    def __init__(self, cfg: Isam2EstimatorConfig | None = None, T_body_imu: np.ndarray | None = None):
+        self.cfg = cfg or Isam2EstimatorConfig()
+        self.T_body_imu = T_body_imu
+        self.fallbacks: list[tuple[float, str]] = []
+        self.update_times_s: list[float] = []
+
+    # ------------------------------------------------------------------ interface
+
+    def initialize(self, t0_s: float, initial: InitialState) -> None:
+        self._builder = GraphBuilder(self.cfg.graph, self.T_body_imu)
+        graph, values, state = self._builder.initial(t0_s, initial)
+        self._imu = ImuBuffer(self._builder.params, t0_s, self.cfg.graph.imu.max_gap_s)
+        self._smoother = self._new_smoother()
+        self._k = 0
+        self._t_s = [float(t0_s)]
+        self._window: deque[int] = deque()
+        self._frozen: dict[int, StateEstimate] = {}
+        self._causal: list[StateEstimate] = []
+        self._update(graph, values, self._stamps(0, t0_s))
+        self._window.append(0)
+        self._last = state
+        self._last_cov_vel = np.eye(3) * initial.velocity_sigma_mps**2
+        self._read_current(0, np.asarray(initial.cov_xy_yaw, np.float64))
+
+    def add_imu(self, samples: ImuSamples) -> None:
+        self._imu.add(samples)
+
+    def predict(self, t_s: float) -> StateEstimate:
+        """IMU-propagated state at ``t_s`` (nothing changes). The covariance adds the preintegration noise and
+        the velocity uncertainty times the elapsed time to the last state's (cross terms neglected)."""
+        pim = self._builder.new_pim(self._last.bias)
+        self._imu.integrate_to(pim, t_s, consume=False)
+        pred = self._last.predict(pim, t_s)
+        dt = t_s - self._last.t_s
+        R = self._last.pose.rotation().matrix()
+        Q = np.asarray(pim.preintMeasCov())[:6, :6]  # [rot, pos] in the last body frame
+        cov = self._last_cov_xy_yaw + xy_yaw_cov_of_pose_cov(Q, R)
+        cov[:2, :2] += dt**2 * self._last_cov_vel[:2, :2]
+        return pred.to_state(None, cov)
+
+    def step(self, t_s: float, measurement: PoseMeasurement | None = None) -> StateEstimate:
+        t_s = float(t_s)
+        if t_s <= self._t_s[-1]:
+            raise ValueError(f"iSAM2 epoch at t={t_s:.6f} s is not after the previous one ({self._t_s[-1]:.6f} s)")
+        pim = self._builder.new_pim(self._last.bias)
+        self._imu.integrate_to(pim, t_s)
+        k = self._k + 1
+        predicted = self._last.predict(pim, t_s)
+        graph = self._builder.epoch(k, pim, measurement, predicted)
+        values = gtsam.Values()
+        insert_state(values, k, predicted)
+        self._freeze_leaving(t_s)
+        try:
+            self._update(graph, values, self._stamps(k, t_s))
+        except RuntimeError as e:
+            self._fallback(k, t_s, pim, measurement, predicted, e)
+        self._k = k
+        self._t_s.append(t_s)
+        self._window.append(k)
+        return self._read_current(k, None)
+
+    def causal_trajectory(self) -> Trajectory:
+        return Trajectory.from_states(self._causal, "isam2_online")
+
+    def final_trajectory(self) -> Trajectory:
+        """Smoothed states: those marginalised out as last estimated, the window as estimated now."""
+        states = dict(self._frozen)
+        for k in self._window:
+            states[k] = self._window_state(k)
+        return Trajectory.from_states([states[k] for k in sorted(states)], "isam2_smoothed")
+
+    # ------------------------------------------------------------------ internals
+
+    def _new_smoother(self) -> gtsam.IncrementalFixedLagSmoother:
+        c = self.cfg.isam2
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(c.relinearize_threshold)
+        params.relinearizeSkip = c.relinearize_skip
+        params.setFactorization(c.factorization)
+        lag = c.lag_s if c.lag_s > 0 else _INFINITE_LAG_S
+        return gtsam.IncrementalFixedLagSmoother(lag, params)
+
+    @staticmethod
+    def _stamps(k: int, t_s: float) -> dict[int, float]:
+        return {X(k): t_s, V(k): t_s, B(k): t_s}
+
+    def _update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict[int, float]) -> None:
+        import time
+
+        t0 = time.perf_counter()
+        self._smoother.update(graph, values, stamps)
+        for _ in range(self.cfg.isam2.extra_updates):
+            self._smoother.update()
+        self.update_times_s.append(time.perf_counter() - t0)
+
+    def _read_current(self, k: int, cov_fallback: np.ndarray | None) -> StateEstimate:
+        s = self._smoother
+        state = NavEstimate(
+            self._t_s[k],
+            s.calculateEstimatePose3(X(k)),
+            np.asarray(s.calculateEstimateVector(V(k))),
+            s.calculateEstimateConstantBias(B(k)),
+        )
+        cov_pose = None
+        if self.cfg.isam2.causal_covariance:
+            cov_pose = np.asarray(s.marginalCovariance(X(k)))
+            self._last_cov_pose = cov_pose
+            self._last_cov_vel = np.asarray(s.marginalCovariance(V(k)))
+        est = state.to_state(cov_pose, cov_fallback)
+        self._last_cov_xy_yaw = est.cov_xy_yaw
+        self._last = state
+        self._causal.append(est)
+        return est
+
+    def _window_state(self, k: int, covariance: bool = True) -> StateEstimate:
+        s = self._smoother
+        state = NavEstimate(
+            self._t_s[k],
+            s.calculateEstimatePose3(X(k)),
+            np.asarray(s.calculateEstimateVector(V(k))),
+            s.calculateEstimateConstantBias(B(k)),
+        )
+        cov = np.asarray(s.marginalCovariance(X(k))) if covariance else None
+        return state.to_state(cov, self._causal[k].cov_xy_yaw)  # no marginal: the causal covariance
+
+    def _freeze_leaving(self, t_new_s: float) -> None:
+        """Keeps the last estimate of the states the next update marginalises out."""
+        lag = self.cfg.isam2.lag_s if self.cfg.isam2.lag_s > 0 else _INFINITE_LAG_S
+        while self._window and self._t_s[self._window[0]] < t_new_s - lag:
+            k = self._window.popleft()
+            self._frozen[k] = self._window_state(k, self.cfg.isam2.smoothed_covariance)
+
+    def _fallback(
+        self,
+        k: int,
+        t_s: float,
+        pim,
+        measurement: PoseMeasurement | None,
+        predicted: NavEstimate,
+        error: RuntimeError,
+    ) -> None:
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        log.warning("iSAM2 update at t=%.3f s failed (%s): re-seeding from the last good state", t_s, reason)
+        self.fallbacks.append((t_s, reason))
+        for j in self._window:  # keep what the old smoother knew
+            if j not in self._frozen and j != self._k:
+                self._frozen[j] = self._causal[j]
+        self._window.clear()
+        self._window.append(self._k)
+        for with_measurement in (True, False):
+            self._smoother = self._new_smoother()
+            graph, values = self._seed_factors()
+            graph.push_back(self._builder.epoch(k, pim, measurement if with_measurement else None, predicted))
+            insert_state(values, k, predicted)
+            stamps = {**self._stamps(self._k, self._last.t_s), **self._stamps(k, t_s)}
+            try:
+                self._update(graph, values, stamps)
+                return
+            except RuntimeError as e2:
+                log.warning("iSAM2 re-seed at t=%.3f s failed (%s)", t_s, str(e2).strip().splitlines()[0])
+        raise RuntimeError(f"iSAM2: epoch at t={t_s:.3f} s cannot be added even after re-seeding") from error
+
+    def _seed_factors(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+        """Priors that restart the smoother at the last good state (epoch ``self._k``)."""
+        k, last = self._k, self._last
+        inflation = self.cfg.isam2.fallback_cov_inflation
+        cov_pose = getattr(self, "_last_cov_pose", None)
+        if cov_pose is None:
+            cov_pose = np.diag([1e-2, 1e-2, 1e-2, 1.0, 1.0, 1.0])
+        cov_pose = inflation * 0.5 * (cov_pose + cov_pose.T) + 1e-9 * np.eye(6)
+        cov_vel = inflation * getattr(self, "_last_cov_vel", np.eye(3)) + 1e-6 * np.eye(3)
+        pcfg = self.cfg.graph.prior
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.PriorFactorPose3(X(k), last.pose, gtsam.noiseModel.Gaussian.Covariance(cov_pose)))
+        graph.add(gtsam.PriorFactorVector(V(k), last.velocity_world_mps, gtsam.noiseModel.Gaussian.Covariance(cov_vel)))
+        bias_sigmas = [pcfg.accel_bias_sigma_mps2] * 3 + [pcfg.gyro_bias_sigma_radps] * 3
+        graph.add(gtsam.PriorFactorConstantBias(B(k), last.bias, diagonal_sigmas(bias_sigmas)))
+        values = gtsam.Values()
+        insert_state(values, k, last)
+        return graph, values
