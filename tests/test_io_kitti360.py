@@ -23,6 +23,7 @@ from geoloc.io.kitti360 import (
 )
 from geoloc.io.kitti360_write import Kitti360Writer
 from geoloc.io.kitti_common import KittiFormatError
+from geoloc.io.oxts import OXTS_FIELD_NAMES
 from geoloc.types import Camera, ImuSamples, LidarScan, MeiIntrinsics, PinholeIntrinsics, Rig
 
 SEQ = kf.SEQ
@@ -332,6 +333,8 @@ def test_writer_round_trip(tmp_path):
     np.testing.assert_array_equal(drive.imu.t_s, imu.t_s)
     np.testing.assert_array_equal(drive.imu.accel_mps2, imu.accel_mps2)
     np.testing.assert_array_equal(drive.imu.gyro_radps, imu.gyro_radps)
+    dataformat = (tmp_path / "data_poses_oxts" / "data_poses" / SEQ / "oxts" / "dataformat.txt").read_text()
+    assert [line.split(":")[0] for line in dataformat.splitlines()] == list(OXTS_FIELD_NAMES)
     # poses.txt as ground truth, in the reader's own anchor
     gt = read_kitti360_drive(tmp_path, SEQ, ground_truth="poses").ground_truth
     np.testing.assert_allclose(gt.t_s, t_frames[[0, 2]], atol=1e-6)  # frame 4 has no frame

@@ -39,7 +39,7 @@ from geoloc.io.kitti360 import (
     local_to_kitti360_world,
 )
 from geoloc.io.kitti_common import format_floats, format_kitti_timestamps
-from geoloc.io.oxts import OXTS_FIELD_NAMES, format_oxts_record, poses_to_oxts
+from geoloc.io.oxts import OXTS_FIELD_NAMES, OXTS_RECORD_FIELDS, format_oxts_record, poses_to_oxts
 from geoloc.types import ImuSamples, LidarScan, MeiIntrinsics, PinholeIntrinsics, Rig
 
 __all__ = ["Kitti360Writer"]
@@ -204,7 +204,8 @@ class Kitti360Writer:
         for i, rec in enumerate(records):
             write_text_atomic(oxts / "data" / f"{i:010d}.txt", format_oxts_record(rec))
         write_text_atomic(oxts / "timestamps.txt", format_kitti_timestamps(t))
-        write_text_atomic(oxts / "dataformat.txt", "\n".join(OXTS_FIELD_NAMES) + "\n")
+        fields = (f"{short}: {name}" for short, name in zip(OXTS_FIELD_NAMES, OXTS_RECORD_FIELDS, strict=True))
+        write_text_atomic(oxts / "dataformat.txt", "\n".join(fields) + "\n")
 
     def write_poses(self, frame_indices: Sequence[int] | np.ndarray, T_world_body: np.ndarray) -> None:
         """Writes data_poses/<seq>/poses.txt (``T_world360_pose``) and cam0_to_world.txt (rectified camera 0).

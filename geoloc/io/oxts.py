@@ -49,6 +49,7 @@ __all__ = [
     "OxtsRecord",
     "OxtsSeries",
     "OXTS_FIELD_NAMES",
+    "OXTS_RECORD_FIELDS",
     "parse_oxts_line",
     "read_oxts_record",
     "format_oxts_record",
@@ -97,6 +98,8 @@ class OxtsRecord:
 
 
 _FIELDS = dataclasses.fields(OxtsRecord)
+#: OxtsRecord's attribute names (with units), in file order.
+OXTS_RECORD_FIELDS = tuple(f.name for f in _FIELDS)
 _VALUES = operator.attrgetter(*(f.name for f in _FIELDS))  # much faster than dataclasses.astuple
 _N_FLOAT = 25  # the last five fields are integers
 #: dataformat.txt's short names, in file order (its 14th line says "ay" where it means "az").
