@@ -103,10 +103,10 @@ OXTS_RECORD_FIELDS = tuple(f.name for f in _FIELDS)
 _VALUES = operator.attrgetter(*(f.name for f in _FIELDS))  # much faster than dataclasses.astuple
 _N_FLOAT = 25  # the last five fields are integers
 #: dataformat.txt's short names, in file order (its 14th line says "ay" where it means "az").
-OXTS_FIELD_NAMES = (
+OXTS_FIELD_NAMES = tuple(
     "lat lon alt roll pitch yaw vn ve vf vl vu ax ay az af al au wx wy wz wf wl wu "
-    "pos_accuracy vel_accuracy navstat numsats posmode velmode orimode"
-).split()
+    "pos_accuracy vel_accuracy navstat numsats posmode velmode orimode".split()
+)
 
 
 def parse_oxts_line(text: str, where: str) -> OxtsRecord:
