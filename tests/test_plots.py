@@ -1,0 +1,38 @@
+import math
+
+import numpy as np
+import pytest
+
+from geoloc.estimation.ekf import EkfEstimator, ImuOnlyEkf
+from geoloc.estimation.interface import InitialState, run_estimator
+from geoloc.metrics import evaluate_trajectory
+from geoloc.plots import plot_comparison, plot_errors, plot_trajectories
+from geoloc.sim.imu import ImuNoiseConfig, simulate_imu
+from geoloc.sim.measurements import simulate_pose_measurements
+from geoloc.sim.motion import random_drive_motion
+
+
+@pytest.fixture(scope="module")
+def runs():
+    motion = random_drive_motion(3, 60.0)
+    gt = motion.poses()
+    imu = simulate_imu(motion, None, ImuNoiseConfig(), np.random.default_rng(0))
+    meas = simulate_pose_measurements(motion, 5.0, 0.5, math.radians(0.5), np.random.default_rng(1))
+    init = InitialState(gt.T_world_body[0], np.eye(3) * 0.01, motion.velocity_world_mps[0], 0.1)
+    trajs = [run_estimator(e, imu, meas, init, 0.0)[0] for e in (ImuOnlyEkf(), EkfEstimator())]
+    return gt, meas, trajs, [evaluate_trajectory(t, gt) for t in trajs]
+
+
+def _is_png(path):
+    return path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
+
+
+def test_plots_write_images(tmp_path, runs):
+    gt, meas, trajs, metrics = runs
+    p = plot_trajectories(gt, trajs, tmp_path / "a" / "traj.png", title="t", measurements=meas)
+    assert p == tmp_path / "a" / "traj.png" and _is_png(p)
+    assert _is_png(plot_errors(metrics, tmp_path / "err.png", log_scale=True))
+    assert _is_png(plot_comparison(gt, trajs, metrics, tmp_path / "cmp.png", title="compare"))
+    svg = plot_trajectories(None, trajs[1:], tmp_path / "t.svg")
+    assert svg.read_text().lstrip().startswith("<?xml")
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["a", "cmp.png", "err.png", "t.svg"]
