@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+from numba import njit, prange
 
 from geoloc.types import Camera, LidarScan, Rig
 
@@ -99,8 +100,8 @@ class CameraConfig:
     ambient_rgb: list[float] = field(default_factory=lambda: [0.33, 0.36, 0.42])
     sky_horizon_rgb: list[float] = field(default_factory=lambda: [0.72, 0.80, 0.90])
     sky_zenith_rgb: list[float] = field(default_factory=lambda: [0.22, 0.38, 0.70])
-    haze_distance_m: float = 400.0
-    max_range_m: float = 600.0
+    haze_distance_m: float = 200.0
+    max_range_m: float = 300.0
     shadows: bool = True
     white_balance_sigma: float = 0.06
     exposure_sigma: float = 0.15
@@ -223,6 +224,10 @@ class SensorSimulator:
             rays, valid = intr.unproject(np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64))
             self._rays[cam.name] = _CameraRays(cam, rays[valid], np.flatnonzero(valid))
         c = self.cfg.camera
+        self._gamma_lut = np.round(np.linspace(0.0, 1.0, 16384) ** (1.0 / c.gamma) * 255.0).astype(np.uint8)
+        self._shading_params = np.array(
+            [*c.sun_rgb, *c.ambient_rgb, *c.sky_horizon_rgb, *c.sky_zenith_rgb, c.haze_distance_m, c.max_range_m]
+        )
         sun = getattr(world, "sun_dir_world", None)
         if sun is None:
             az, el = np.deg2rad(c.sun_azimuth_deg), np.deg2rad(c.sun_elevation_deg)
@@ -316,38 +321,25 @@ class SensorSimulator:
         origins = np.broadcast_to(T_wc[:3, 3], dirs.shape)
         hits = self.world.raycast(origins, dirs, c.max_range_m, t_s=t_s)
         rng_m = np.asarray(hits.range_m, np.float64)
-        hit = np.isfinite(rng_m) & (rng_m <= c.max_range_m)
-
-        sun = self.sun_dir_world.astype(np.float32)
-        lin = np.empty((len(dirs), 3), np.float32)
-        # sky: horizon to zenith, brighter towards the sun
-        d_sky = dirs[~hit].astype(np.float32)
-        up = np.sqrt(np.clip(d_sky[:, 2], 0.0, 1.0))[:, None]  # 0 below the horizon: hazed far ground
-        horizon = np.asarray(c.sky_horizon_rgb, np.float32)
-        sky = horizon + (np.asarray(c.sky_zenith_rgb, np.float32) - horizon) * up
-        glow = (np.clip(d_sky @ sun, 0.0, 1.0) ** 32 * (d_sky[:, 2] > 0.0))[:, None]
-        lin[~hit] = sky + 0.6 * glow * np.asarray(c.sun_rgb, np.float32)
-        # surfaces: Lambertian sun (optionally shadowed) + ambient sky light, then haze
-        normal = np.asarray(hits.normal_world, np.float32)[hit]
-        albedo = np.asarray(hits.albedo_rgb, np.float32)[hit]
-        ndotl = np.clip(normal @ sun, 0.0, 1.0)
-        if c.shadows:
-            lit = ndotl > 0.0
-            p = np.asarray(hits.point_world_m, np.float64)[hit][lit] + 0.05 * normal[lit]
-            sh = self.world.raycast(p, np.broadcast_to(self.sun_dir_world, p.shape), 150.0, t_s=t_s)
-            ndotl[np.flatnonzero(lit)[np.isfinite(np.asarray(sh.range_m))]] = 0.0
-        light = np.asarray(c.ambient_rgb, np.float32) * (0.75 + 0.25 * normal[:, 2:3])
-        light = light + ndotl[:, None] * np.asarray(c.sun_rgb, np.float32)
-        fog = np.exp(-rng_m[hit] / c.haze_distance_m).astype(np.float32)[:, None]
-        lin[hit] = albedo * light * fog + horizon * (1.0 - fog)
-
-        lin *= response.gain_at(t_s).astype(np.float32)
-        lin += rng.normal(0.0, c.noise_sigma, lin.shape).astype(np.float32)
-        out = np.clip(lin, 0.0, 1.0) ** np.float32(1.0 / c.gamma)
+        normal = np.asarray(hits.normal_world, np.float32)
+        sun = self.sun_dir_world
+        lit = rng_m <= c.max_range_m
+        if c.shadows:  # a ray towards the sun from every lit surface point
+            lit &= normal @ sun.astype(np.float32) > 0.0
+            idx = np.flatnonzero(lit)
+            p = hits.point_world_m[idx] + 0.05 * normal[idx]
+            sh = self.world.raycast(p, np.broadcast_to(sun, p.shape), 150.0, t_s=t_s)
+            lit[idx[np.isfinite(sh.range_m)]] = False
+        noise = rng.standard_normal((len(dirs), 3), dtype=np.float32)
+        rgb_valid = np.empty((len(dirs), 3), np.uint8)
+        depth_valid = np.empty(len(dirs), np.float32)
+        _shade(dirs, cr.rays_cam[:, 2], rng_m, normal, np.asarray(hits.albedo_rgb, np.float32), lit, sun,
+               self._shading_params, response.gain_at(t_s), noise, float(c.noise_sigma), self._gamma_lut,
+               rgb_valid, depth_valid)  # fmt: skip
         rgb = np.zeros((h * w, 3), np.uint8)
-        rgb[cr.pixel_index] = np.round(out * 255.0).astype(np.uint8)
+        rgb[cr.pixel_index] = rgb_valid
         depth = np.zeros(h * w, np.float32)
-        depth[cr.pixel_index[hit]] = (rng_m[hit] * cr.rays_cam[hit, 2]).astype(np.float32)
+        depth[cr.pixel_index] = depth_valid
         return CameraRender(rgb.reshape(h, w, 3), depth.reshape(h, w))
 
     def render_frame(
@@ -362,3 +354,41 @@ class SensorSimulator:
         cams = {c.name: self.render_camera(c.name, T_world_body, t_s, response, rng) for c in self.rig.cameras}
         scan = self.simulate_lidar(T_world_body, t_s, rng, T_world_body_columns)
         return SensorFrame(cams, scan)
+
+
+@njit(cache=True, parallel=True, fastmath=True)
+def _shade(dirs, ray_z, range_m, normal, albedo, lit, sun, params, gain, noise, noise_sigma, lut, out_rgb, out_depth):
+    """Pixel colours and depths from ray hits (see :class:`CameraConfig`; ``params`` packs its colours).
+
+    Surfaces: albedo x (ambient sky light, stronger on up-facing surfaces + sun x max(0, n.s) where lit), hazed
+    towards the horizon colour with distance. Misses: the sky from horizon to zenith with a glow around the sun,
+    or the horizon colour below the horizon (far ground beyond the range). Then gain, noise, gamma look-up.
+    """
+    n_lut = len(lut) - 1
+    haze_m, max_range_m = params[12], params[13]
+    for i in prange(len(range_m)):
+        r = range_m[i]
+        col = np.empty(3, np.float32)
+        if r <= max_range_m:
+            ndl = normal[i, 0] * sun[0] + normal[i, 1] * sun[1] + normal[i, 2] * sun[2]
+            ndl = ndl if lit[i] and ndl > 0.0 else 0.0
+            fog = np.exp(-r / haze_m)
+            amb = 0.75 + 0.25 * normal[i, 2]
+            for ch in range(3):
+                light = params[3 + ch] * amb + params[ch] * ndl
+                col[ch] = albedo[i, ch] * light * fog + params[6 + ch] * (1.0 - fog)
+            out_depth[i] = r * ray_z[i]
+        else:
+            dz = dirs[i, 2]
+            up = np.sqrt(dz) if dz > 0.0 else 0.0
+            glow = 0.0
+            if dz > 0.0:
+                cs = dirs[i, 0] * sun[0] + dirs[i, 1] * sun[1] + dz * sun[2]
+                glow = 0.6 * max(cs, 0.0) ** 32
+            for ch in range(3):
+                col[ch] = params[6 + ch] + (params[9 + ch] - params[6 + ch]) * up + glow * params[ch]
+            out_depth[i] = 0.0
+        for ch in range(3):
+            v = col[ch] * gain[ch] + noise_sigma * noise[i, ch]
+            code = int(v * n_lut + 0.5)
+            out_rgb[i, ch] = lut[min(max(code, 0), n_lut)]
