@@ -1,0 +1,419 @@
+"""Shared by ``geoloc track|smooth|compare`` and the estimator benchmarks: build any estimator by name from its
+config, prepare a drive's inputs, run, evaluate, tabulate.
+
+Estimators: ``imu_only`` and ``ekf`` (geoloc.estimation.ekf, configs/estimators/ekf.yaml), ``isam2``
+(factors.isam2, configs/estimators/isam2.yaml; it yields two rows, ``isam2_online`` (causal) and
+``isam2_smoothed`` (final)), ``batch`` (factors.batch, configs/estimators/batch.yaml).
+
+Epochs and evaluation: every estimator is stepped at every measurement time and at every ground-truth time
+inside the IMU's span after the start, so the metrics are taken at ground-truth epochs. Where measurements do not
+cover every ground-truth epoch (e.g. the KITTI GPS logs with every 10th GPS epoch as a measurement) the metrics
+are also reported on the held-out epochs (ground-truth epochs without a measurement).
+
+Initial state: the ground truth's pose at the start (its first epoch inside the IMU's span), with the sigmas of
+:class:`StartConfig`; the initial velocity is the ground truth's finite difference or unknown (by config).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from geoloc.config import load_config
+from geoloc.estimation.interface import Estimator, InitialState, Trajectory, run_estimator
+from geoloc.estimation.validate import validate_inputs
+from geoloc.metrics import MetricsConfig, TrajectoryMetrics, evaluate_trajectory
+from geoloc.types import Drive, ImuSamples, PoseMeasurement, PoseSeries
+
+__all__ = [
+    "ESTIMATORS",
+    "ROWS",
+    "StartConfig",
+    "RunInputs",
+    "EstimatorRun",
+    "load_estimator_config",
+    "route_overrides",
+    "write_outputs",
+    "overrides_of",
+    "add_common_arguments",
+    "run_drive",
+    "print_tables",
+    "build_estimator",
+    "prepare_inputs",
+    "run_named",
+    "format_table",
+    "comparison_dict",
+]
+
+log = logging.getLogger(__name__)
+
+ESTIMATORS = ("imu_only", "ekf", "isam2", "batch")
+#: comparison rows, in table order
+ROWS = ("imu_only", "ekf", "isam2_online", "isam2_smoothed", "batch")
+CONFIG_FILES = {
+    "imu_only": "estimators/ekf.yaml",
+    "ekf": "estimators/ekf.yaml",
+    "isam2": "estimators/isam2.yaml",
+    "batch": "estimators/batch.yaml",
+}
+TABLE_KEYS = ("ape_mean_m", "ape_rmse_m", "ape_median_m", "ape_max_m", "yaw_mean_deg", "tracked")
+
+
+@dataclass
+class StartConfig:
+    """How the estimators start (override as ``start.KEY=VALUE``).
+
+    Attributes:
+        sigma_xy_m: sigma of the initial position.
+        sigma_yaw_deg: sigma of the initial yaw.
+        velocity: ``truth`` (finite difference of the ground truth, sigma ``velocity_sigma_mps``) or ``unknown``
+            (zero with sigma ``unknown_velocity_sigma_mps``).
+        velocity_sigma_mps: sigma of a known initial velocity.
+        unknown_velocity_sigma_mps: sigma of an unknown initial velocity.
+    """
+
+    sigma_xy_m: float = 0.5
+    sigma_yaw_deg: float = 2.0
+    velocity: str = "truth"
+    velocity_sigma_mps: float = 0.5
+    unknown_velocity_sigma_mps: float = 10.0
+
+
+def _schema(name: str):
+    if name in ("imu_only", "ekf"):
+        from geoloc.estimation.ekf import EkfConfig
+
+        return EkfConfig
+    if name == "isam2":
+        from factors.config import Isam2EstimatorConfig
+
+        return Isam2EstimatorConfig
+    if name == "batch":
+        from factors.config import BatchEstimatorConfig
+
+        return BatchEstimatorConfig
+    raise ValueError(f"unknown estimator {name!r}; expected one of {ESTIMATORS}")
+
+
+def load_estimator_config(name: str, path: str | None = None, overrides: Sequence[str] = ()):
+    """The config of estimator ``name``: its schema, ``path`` (default: its file in configs/), overrides."""
+    return load_config(_schema(name), path or CONFIG_FILES[name], overrides)
+
+
+def build_estimator(name: str, cfg=None, T_body_imu: np.ndarray | None = None) -> Estimator:
+    """An estimator by name (``imu_only``, ``ekf``, ``isam2``, ``batch``) from its config (default: its file)."""
+    cfg = cfg if cfg is not None else load_estimator_config(name)
+    if name == "imu_only":
+        from geoloc.estimation.ekf import ImuOnlyEkf
+
+        return ImuOnlyEkf(cfg, T_body_imu)
+    if name == "ekf":
+        from geoloc.estimation.ekf import EkfEstimator
+
+        return EkfEstimator(cfg, T_body_imu)
+    if name == "isam2":
+        from factors.isam2 import Isam2Estimator
+
+        return Isam2Estimator(cfg, T_body_imu)
+    if name == "batch":
+        from factors.batch import BatchSmoother
+
+        return BatchSmoother(cfg, T_body_imu)
+    raise ValueError(f"unknown estimator {name!r}; expected one of {ESTIMATORS}")
+
+
+@dataclass(frozen=True, eq=False)
+class RunInputs:
+    """The same inputs for every estimator.
+
+    Attributes:
+        imu: validated IMU samples.
+        measurements: validated measurements after ``t0_s``.
+        initial: the initial state at ``t0_s``.
+        t0_s: start time.
+        epochs_t_s: extra epochs (ground-truth times after ``t0_s`` inside the IMU's span), shape (M,).
+        ground_truth: for evaluation, or None.
+        held_out_t_s: ground-truth epochs without a measurement, shape (K,); empty when measurements cover all.
+        T_body_imu: IMU mounting, shape (4, 4), or None.
+        warnings: what input validation reported.
+    """
+
+    imu: ImuSamples
+    measurements: tuple[PoseMeasurement, ...]
+    initial: InitialState
+    t0_s: float
+    epochs_t_s: np.ndarray
+    ground_truth: PoseSeries | None
+    held_out_t_s: np.ndarray
+    T_body_imu: np.ndarray | None = None
+    warnings: tuple[str, ...] = ()
+
+
+def prepare_inputs(drive: Drive, start: StartConfig | None = None) -> RunInputs:
+    """Validates a drive's IMU and measurements and sets the start (see the module docstring).
+
+    Raises:
+        ValueError: no IMU, no ground truth to start from, or invalid inputs (geoloc.estimation.validate).
+    """
+    start = start or StartConfig()
+    where = str(drive.root or drive.name)
+    if drive.imu is None:
+        raise ValueError(f"{where}: the drive has no IMU samples")
+    if drive.ground_truth is None or len(drive.ground_truth) == 0:
+        raise ValueError(f"{where}: the drive has no ground truth to take the initial state from")
+    v = validate_inputs(drive.imu, drive.measurements, source=where)
+    gt = drive.ground_truth
+    inside = np.flatnonzero((gt.t_s >= v.imu.t_s[0]) & (gt.t_s <= v.imu.t_s[-1]))
+    if len(inside) < 2:
+        raise ValueError(f"{where}: fewer than 2 ground-truth epochs inside the IMU's time span")
+    i0 = int(inside[0])
+    t0 = float(gt.t_s[i0])
+    T0 = gt.T_world_body[i0]
+    if start.velocity == "truth":
+        i1 = int(inside[1])
+        vel = (gt.T_world_body[i1, :3, 3] - T0[:3, 3]) / (gt.t_s[i1] - t0)
+        vel_sigma = start.velocity_sigma_mps
+    elif start.velocity == "unknown":
+        vel, vel_sigma = None, start.unknown_velocity_sigma_mps
+    else:
+        raise ValueError(f"start.velocity: {start.velocity!r} is not 'truth' or 'unknown'")
+    cov0 = np.diag([start.sigma_xy_m**2, start.sigma_xy_m**2, np.deg2rad(start.sigma_yaw_deg) ** 2])
+    measurements = tuple(m for m in v.measurements if m.t_s > t0)
+    epochs = gt.t_s[inside[1:]]
+    held_out = np.setdiff1d(epochs, [m.t_s for m in measurements])
+    if len(held_out) == len(epochs):  # no measurement at a ground-truth epoch: nothing is "held out"
+        held_out = np.zeros(0)
+    return RunInputs(
+        imu=v.imu,
+        measurements=measurements,
+        initial=InitialState(T0, cov0, vel, vel_sigma),
+        t0_s=t0,
+        epochs_t_s=epochs,
+        ground_truth=gt,
+        held_out_t_s=held_out,
+        T_body_imu=None if drive.rig is None else drive.rig.T_body_imu,
+        warnings=v.warnings,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class EstimatorRun:
+    """One comparison row.
+
+    Attributes:
+        label: the row (see :data:`ROWS`).
+        trajectory: its trajectory.
+        runtime_s: wall time of the estimator that made it (both iSAM2 rows share one run).
+        metrics: at every ground-truth epoch, or None without ground truth.
+        metrics_held_out: at the held-out epochs, or None when there are none.
+        estimator: the estimator object (for its statistics).
+        extra: JSON-ready statistics (update times, fallbacks, LM iterations).
+    """
+
+    label: str
+    trajectory: Trajectory
+    runtime_s: float
+    metrics: TrajectoryMetrics | None
+    metrics_held_out: TrajectoryMetrics | None
+    estimator: Estimator
+    extra: dict = field(default_factory=dict)
+
+
+def run_named(
+    name: str,
+    inputs: RunInputs,
+    cfg=None,
+    metrics_cfg: MetricsConfig | None = None,
+    progress: bool = False,
+) -> list[EstimatorRun]:
+    """Runs one estimator on ``inputs`` and evaluates it: one row, two for ``isam2`` (online and smoothed)."""
+    est = build_estimator(name, cfg, inputs.T_body_imu)
+    t = time.perf_counter()
+    causal, final = run_estimator(
+        est, inputs.imu, inputs.measurements, inputs.initial, inputs.t0_s, inputs.epochs_t_s, progress
+    )
+    runtime = time.perf_counter() - t
+    extra = _statistics(name, est)
+    if name == "isam2":
+        rows = [("isam2_online", causal), ("isam2_smoothed", final)]
+    elif name == "batch":
+        rows = [("batch", final)]
+    else:
+        rows = [(name, causal)]
+    out = []
+    for label, traj in rows:
+        traj = Trajectory(traj.t_s, traj.T_world_body, traj.cov_xy_yaw, label)
+        m_all = m_held = None
+        if inputs.ground_truth is not None:
+            m_all = evaluate_trajectory(traj, inputs.ground_truth, metrics_cfg)
+            if len(inputs.held_out_t_s):
+                m_held = evaluate_trajectory(traj, inputs.ground_truth, metrics_cfg, t_eval_s=inputs.held_out_t_s)
+        out.append(EstimatorRun(label, traj, runtime, m_all, m_held, est, extra))
+    return out
+
+
+def _statistics(name: str, est: Estimator) -> dict:
+    if name == "isam2":
+        ut = np.asarray(est.update_times_s[1:])  # type: ignore[attr-defined]
+        return {
+            "update_ms_median": float(np.median(ut) * 1e3) if len(ut) else None,
+            "update_ms_p95": float(np.percentile(ut, 95) * 1e3) if len(ut) else None,
+            "fallbacks": [{"t_s": t, "reason": r} for t, r in est.fallbacks],  # type: ignore[attr-defined]
+        }
+    if name == "batch":
+        r = est.result  # type: ignore[attr-defined]
+        return {"lm_iterations": r.iterations, "optimize_s": r.optimize_s, "covariance_s": r.covariance_s}
+    stats = getattr(est, "stats", None)
+    return {"stats": dict(stats)} if stats else {}
+
+
+def format_table(runs: Sequence[EstimatorRun], held_out: bool = False) -> str:
+    """A fixed-width table of the runs' metrics (all epochs, or the held-out ones)."""
+    head = f"{'estimator':<16}" + "".join(f"{k:>14}" for k in (*TABLE_KEYS, "runtime_s"))
+    lines = [head, "-" * len(head)]
+    for r in runs:
+        m = r.metrics_held_out if held_out else r.metrics
+        if m is None:
+            continue
+        cells = []
+        for k in TABLE_KEYS:
+            val = getattr(m, k)
+            cells.append(f"{str(bool(val)):>14}" if k == "tracked" else f"{val:>14.3f}")
+        lines.append(f"{r.label:<16}" + "".join(cells) + f"{r.runtime_s:>14.2f}")
+    return "\n".join(lines)
+
+
+def comparison_dict(runs: Sequence[EstimatorRun], context: Mapping | None = None) -> dict:
+    """JSON-ready comparison: per row the required keys, runtime, held-out metrics and statistics."""
+    out: dict = {"estimators": {}}
+    if context:
+        out.update(context)
+    for r in runs:
+        row: dict = {"runtime_s": r.runtime_s, "n_epochs": len(r.trajectory)}
+        if r.metrics is not None:
+            row.update(r.metrics.to_dict())
+        if r.metrics_held_out is not None:
+            row["held_out"] = r.metrics_held_out.to_dict()
+        row.update(r.extra)
+        out["estimators"][r.label] = row
+    return out
+
+
+def route_overrides(overrides: Sequence[str], names: Sequence[str], default: str | None = None) -> dict[str, list[str]]:
+    """Routes ``key=value`` overrides by their first key: ``start.``, ``metrics.`` and, with several estimators
+    (``default`` None, as in ``compare``), the estimator names (``isam2.isam2.lag_s=10``). With one estimator
+    (``default``, as in ``track``/``smooth``) every other override is that estimator's (``isam2.lag_s=10``).
+
+    Returns:
+        prefix -> overrides without the prefix (keys ``start``, ``metrics`` and ``names``).
+
+    Raises:
+        ValueError: an override that fits no prefix (``compare``).
+    """
+    prefixes = ("start", "metrics") if default is not None else ("start", "metrics", *names)
+    out: dict[str, list[str]] = {p: [] for p in ("start", "metrics", *names)}
+    for item in overrides:
+        head, _, rest = item.partition(".")
+        if head in prefixes and rest:
+            out[head].append(rest)
+        elif default is not None:
+            out[default].append(item)
+        else:
+            raise ValueError(f"override {item!r}: expected PREFIX.key=value with PREFIX one of {list(prefixes)}")
+    return out
+
+
+def write_outputs(out_dir, runs: Sequence[EstimatorRun], inputs: RunInputs, json_name: str, context: Mapping) -> dict:
+    """Writes OUT/<row>.tum for every run, OUT/<json_name> (:func:`comparison_dict`) and the pictures
+    (trajectories.png, errors.png, and comparison.png when there are several rows). Returns the JSON dict."""
+    import json
+    from pathlib import Path
+
+    from geoloc.io.atomic import write_text_atomic
+    from geoloc.io.tum import write_tum
+    from geoloc.plots import plot_comparison, plot_errors, plot_trajectories
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for r in runs:
+        write_tum(out / f"{r.label}.tum", r.trajectory.t_s, r.trajectory.T_world_body, comment=f"geoloc {r.label}")
+    result = comparison_dict(runs, context)
+    write_text_atomic(out / json_name, json.dumps(result, indent=2, default=_json_default) + "\n")
+    title = str(context.get("drive", ""))
+    plot_trajectories(inputs.ground_truth, [r.trajectory for r in runs], out / "trajectories.png", title)
+    metrics = [r.metrics for r in runs if r.metrics is not None]
+    if metrics:
+        plot_errors(metrics, out / "errors.png", title)
+        if len(runs) > 1:
+            plot_comparison(inputs.ground_truth, [r.trajectory for r in runs], metrics, out / "comparison.png", title)
+    return result
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def add_common_arguments(parser) -> None:
+    """DRIVE, --out and the ``key=value`` overrides of track, smooth and compare."""
+    parser.add_argument("drive", metavar="DRIVE", help="drive folder (generic CSV, KITTI-360 or KITTI raw)")
+    parser.add_argument("--out", required=True, metavar="OUT", help="output folder (created if needed)")
+    parser.add_argument("--sequence", default=None, help="KITTI-360 sequence (when DRIVE is a KITTI-360 root)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="KEY=VALUE",
+        help="config overrides, right after DRIVE (or anywhere with --set); start.KEY (initial state, "
+        "runners._estimators.StartConfig) and metrics.KEY (geoloc.metrics.MetricsConfig) too",
+    )
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", dest="set_overrides", help="a config override"
+    )
+
+
+def overrides_of(args) -> list[str]:
+    """The positional overrides and the --set ones, in that order."""
+    return [*args.overrides, *args.set_overrides]
+
+
+def run_drive(
+    drive_path: str,
+    sequence: str | None,
+    names: Sequence[str],
+    configs: Mapping[str, object],
+    start: StartConfig,
+    metrics_cfg: MetricsConfig,
+    progress: bool,
+) -> tuple[Drive, RunInputs, list[EstimatorRun]]:
+    """Opens a drive, prepares the inputs once and runs every named estimator on them."""
+    from geoloc.io.drive import open_drive
+
+    drive = open_drive(drive_path, sequence)
+    inputs = prepare_inputs(drive, start)
+    log.info(
+        "%s: %d IMU samples, %d measurements, %d epochs from t=%.3f s",
+        drive.name,
+        len(inputs.imu),
+        len(inputs.measurements),
+        len(inputs.epochs_t_s),
+        inputs.t0_s,
+    )
+    runs: list[EstimatorRun] = []
+    for name in names:
+        runs.extend(run_named(name, inputs, configs[name], metrics_cfg, progress))
+    return drive, inputs, runs
+
+
+def print_tables(runs: Sequence[EstimatorRun], inputs: RunInputs) -> None:
+    print(format_table(runs))
+    if len(inputs.held_out_t_s):
+        print(f"\nheld-out epochs only ({len(inputs.held_out_t_s)}):")
+        print(format_table(runs, held_out=True))
