@@ -208,7 +208,7 @@ class EstimatorRun:
         label: the row (see :data:`ROWS`).
         trajectory: its trajectory.
         runtime_s: wall time of the estimator that made it (both iSAM2 rows share one run).
-        metrics: at every ground-truth epoch, or None without ground truth.
+        metrics: at every ground-truth epoch after the start, or None without ground truth.
         metrics_held_out: at the held-out epochs, or None when there are none.
         estimator: the estimator object (for its statistics).
         extra: JSON-ready statistics (update times, fallbacks, LM iterations).
@@ -249,7 +249,7 @@ def run_named(
         traj = Trajectory(traj.t_s, traj.T_world_body, traj.cov_xy_yaw, label)
         m_all = m_held = None
         if inputs.ground_truth is not None:
-            m_all = evaluate_trajectory(traj, inputs.ground_truth, metrics_cfg)
+            m_all = evaluate_trajectory(traj, inputs.ground_truth, metrics_cfg, t_eval_s=inputs.epochs_t_s)
             if len(inputs.held_out_t_s):
                 m_held = evaluate_trajectory(traj, inputs.ground_truth, metrics_cfg, t_eval_s=inputs.held_out_t_s)
         out.append(EstimatorRun(label, traj, runtime, m_all, m_held, est, extra))
@@ -293,7 +293,7 @@ def comparison_dict(runs: Sequence[EstimatorRun], context: Mapping | None = None
     if context:
         out.update(context)
     for r in runs:
-        row: dict = {"runtime_s": r.runtime_s, "n_epochs": len(r.trajectory)}
+        row: dict = {"runtime_s": r.runtime_s, "n_states": len(r.trajectory)}
         if r.metrics is not None:
             row.update(r.metrics.to_dict())
         if r.metrics_held_out is not None:
