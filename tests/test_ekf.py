@@ -182,3 +182,40 @@ def test_predict_changes_nothing_and_order_is_enforced(noisy_drive):
 def test_config_file_loads():
     cfg = load_config(EkfConfig, "estimators/ekf.yaml", ["gate_probability=0.999"])
     assert cfg.gate_probability == 0.999 and cfg.max_gap_s == EkfConfig().max_gap_s
+
+
+def test_lost_filter_recovers_by_reset(noisy_drive):
+    motion, imu, _ = noisy_drive
+    meas = simulate_pose_measurements(motion, 10.0, 0.5, math.radians(0.5), np.random.default_rng(6))
+    T0 = motion.T_world_body[0].copy()
+    T0[0, 3] += 40.0  # 40 m off, yet claiming 0.5 m
+    init = InitialState(T0, np.diag([0.25, 0.25, 1e-4]), motion.velocity_world_mps[0], 0.1)
+    ekf = EkfEstimator(EkfConfig(reset_after_s=3.0))
+    causal, _ = run_estimator(ekf, imu, meas, init, 0.0)
+    r = evaluate_trajectory(causal, motion.poses())
+    # rejected from 0.1 s to 3.1 s; the one at 3.1 s (over 3 s since the start) also resets the filter
+    assert ekf.stats["resets"] == 1 and ekf.stats["rejected"] == 31
+    assert np.all(r.ape_m[r.t_s > 4.0] < 2.0)
+    never = EkfEstimator(EkfConfig(reset_after_s=0.0))
+    causal, _ = run_estimator(never, imu, meas, init, 0.0)
+    assert never.stats["rejected"] > 100  # without the reset it stays lost until its covariance has grown
+
+
+def test_real_kitti_logs_with_sparse_gps():
+    pytest.importorskip("gtsam")
+    from geoloc.estimation.validate import validate_inputs
+    from geoloc.io.gtsam_kitti import gtsam_kitti_drive
+
+    drive = gtsam_kitti_drive(every_n=10)
+    v = validate_inputs(drive.imu, drive.measurements)
+    gt = drive.ground_truth
+    t0 = v.measurements[0].t_s
+    init = InitialState(gt.T_world_body[np.searchsorted(gt.t_s, t0)], np.diag([0.07, 0.07, 0.01]), None, 10.0)
+    held_out = np.setdiff1d(gt.t_s, [m.t_s for m in drive.measurements])
+    results = {}
+    for est in (EkfEstimator(), ImuOnlyEkf()):
+        causal, _ = run_estimator(est, v.imu, v.measurements, init, t0, extra_epochs_t_s=gt.t_s)
+        results[est.name] = evaluate_trajectory(causal, gt, t_eval_s=held_out[held_out > t0])
+    # GPS every 10 s: the planar model drifts metres between fixes, but stays with the road; IMU only drifts far
+    assert results["ekf"].ape_rmse_m < 8.0
+    assert results["imu_only"].ape_rmse_m > 20 * results["ekf"].ape_rmse_m

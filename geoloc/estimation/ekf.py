@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
-from geoloc.geometry import T_from_xy_yaw, yaw_of_R
+from geoloc.geometry import yaw_of_R
 from geoloc.types import ImuSamples, PoseMeasurement
 
 __all__ = ["EkfConfig", "EkfEstimator", "ImuOnlyEkf", "ctra_step", "chi2_quantile", "STATE_NAMES"]
@@ -53,8 +53,8 @@ class EkfConfig:
         accel_bias_sigma: initial sigma of the forward-acceleration bias, m/s^2.
         gate: reject measurements whose Mahalanobis distance exceeds the chi-square quantile.
         gate_probability: that quantile's probability (per degrees of freedom: 3 for x, y, yaw; 2 for x, y).
-        reset_after_rejections: after this many consecutive rejections the next measurement re-initialises
-            position and yaw (covariance from R): a lost filter recovers. 0 disables.
+        reset_after_s: a measurement rejected when none was accepted for longer than this re-initialises
+            position (and yaw) from itself, covariance R: a filter lost beyond its own gate recovers. 0 disables.
         max_gap_s: an IMU sample's input is held for at most this long; beyond it (an IMU gap) the filter
             bridges with zero inputs (constant speed and heading) and the gap noise densities below
             (docs/ekf.md, "Gaps").
@@ -62,8 +62,8 @@ class EkfConfig:
         gap_accel_density: acceleration input noise while bridging, m/s^2/sqrt(Hz).
     """
 
-    gyro_noise_density: float = 1.0e-3
-    accel_noise_density: float = 0.05
+    gyro_noise_density: float = 1.0e-2
+    accel_noise_density: float = 0.1
     gyro_bias_random_walk: float = 1.0e-5
     accel_bias_random_walk: float = 1.0e-3
     position_random_walk: float = 0.02
@@ -73,7 +73,7 @@ class EkfConfig:
     accel_bias_sigma: float = 0.05
     gate: bool = True
     gate_probability: float = 0.9999
-    reset_after_rejections: int = 20
+    reset_after_s: float = 5.0
     max_gap_s: float = 0.5
     gap_yaw_rate_density: float = 0.2
     gap_accel_density: float = 1.0
@@ -259,7 +259,7 @@ class EkfEstimator(Estimator):
         self._buf_t = np.zeros(0)
         self._buf_u = np.zeros((0, 2))
         self._states: list[StateEstimate] = []
-        self._rejections_in_row = 0
+        self._t_accepted = float(t0_s)  # time of the last accepted measurement (or of the initial state)
         self.stats = {"imu_samples": 0, "updates": 0, "rejected": 0, "resets": 0, "gaps": 0}
         self.nis: list[float] = []
         self._initialized = True
@@ -373,12 +373,11 @@ class EkfEstimator(Estimator):
         d2 = float(y @ S_inv @ y)
         self.nis.append(d2)
         if self.cfg.gate and d2 > self._gate[d]:
-            self._rejections_in_row += 1
             self.stats["rejected"] += 1
-            if 0 < self.cfg.reset_after_rejections <= self._rejections_in_row:
+            if 0 < self.cfg.reset_after_s < m.t_s - self._t_accepted:
                 self._reset_to(m)
             return
-        self._rejections_in_row = 0
+        self._t_accepted = m.t_s
         K = P[:, :d] @ S_inv
         self._x = self._x + K @ y
         self._x[2] = (self._x[2] + math.pi) % (2 * math.pi) - math.pi
@@ -388,31 +387,25 @@ class EkfEstimator(Estimator):
         self.stats["updates"] += 1
 
     def _reset_to(self, m: PoseMeasurement) -> None:
-        """Re-initialises position (and yaw) from a measurement, keeping speed and biases."""
+        """Re-initialises position (and yaw) from a measurement; speed, biases and their covariance kept."""
         d = 3 if m.has_yaw else 2
         log.warning(
-            "%s: %d measurements rejected in a row; re-initialising at t=%.3f s",
+            "%s: no measurement accepted for %.1f s; re-initialising from the one at t=%.3f s",
             self.name,
-            self._rejections_in_row,
+            m.t_s - self._t_accepted,
             m.t_s,
         )
         self._x[:d] = m.z
         self._P[:d, :] = 0.0
         self._P[:, :d] = 0.0
         self._P[:d, :d] = m.cov
-        if d == 2:
-            self._P[2, 2] = max(self._P[2, 2], (math.pi / 4) ** 2)
-        self._rejections_in_row = 0
+        self._t_accepted = m.t_s
         self.stats["resets"] += 1
 
     def _estimate(self, t_s: float, x: np.ndarray, P: np.ndarray) -> StateEstimate:
         c, s = math.cos(x[2]), math.sin(x[2])
-        return StateEstimate(
-            t_s,
-            T_from_xy_yaw(x[0], x[1], x[2], self._z_m),
-            P[:3, :3].copy(),
-            np.array([x[3] * c, x[3] * s, 0.0]),
-        )
+        T = np.array([[c, -s, 0.0, x[0]], [s, c, 0.0, x[1]], [0.0, 0.0, 1.0, self._z_m], [0.0, 0.0, 0.0, 1.0]])
+        return StateEstimate(t_s, T, P[:3, :3].copy(), np.array([x[3] * c, x[3] * s, 0.0]))
 
 
 class ImuOnlyEkf(EkfEstimator):
