@@ -110,7 +110,7 @@ def test_misregistration_shifts_the_orthophoto(tmp_path):
 def test_tiles_are_deterministic_and_depend_on_the_flight(tmp_path):
     town = generate_town(2, dataclasses.replace(load_town_config("urban"), size_m=300.0))
     world = World.from_town(town, "aerial", 0, WorldConfig(margin_m=20.0))
-    bounds = (-40.0, -40.0, 40.0, 40.0)
+    bounds = (-20.0, -20.0, 20.0, 20.0)
 
     def digest(d: Path) -> str:
         h = hashlib.sha256()

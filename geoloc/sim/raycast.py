@@ -185,6 +185,7 @@ def _objects_nearest(ox, oy, oz, dx, dy, dz, tmax, grid_meta, cell_start, cell_i
     elif dz < -1e-12:
         if oz > zmax:
             ta = max(ta, (zmax - oz) / dz)
+        tb = min(tb, -oz / dz)  # every object stands on the ground (z >= 0)
     elif oz > zmax:
         return FAR, -1, -1
     gx1 = gx0 + nx * cs
@@ -230,6 +231,10 @@ def _objects_nearest(ox, oy, oz, dx, dy, dz, tmax, grid_meta, cell_start, cell_i
         tmy = FAR
         tdy = FAR
     t_in = ta
+    mb0 = -1
+    mb1 = -1
+    mb2 = -1
+    mb3 = -1
     while True:
         t_out = min(tmx, tmy, tb)
         c = iy * nx + ix
@@ -240,6 +245,13 @@ def _objects_nearest(ox, oy, oz, dx, dy, dz, tmax, grid_meta, cell_start, cell_i
             if z_lo <= cell_ztop[c]:
                 for k in range(s0, s1):
                     p = cell_items[k]
+                    # mailbox: a primitive spanning several cells is tested once per ray
+                    if p == mb0 or p == mb1 or p == mb2 or p == mb3:
+                        continue
+                    mb3 = mb2
+                    mb2 = mb1
+                    mb1 = mb0
+                    mb0 = p
                     t, f = _hit_prim(p, ox, oy, oz, dx, dy, dz, kind, geo, planes, best)
                     if t < best:
                         best = t

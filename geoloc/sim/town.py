@@ -526,7 +526,7 @@ def generate_town(seed: int, config: TownConfig | str = "suburban") -> Town:
     occ_road = _Occupancy(occ_bounds)  # carriageways with curbs
     for e in roads.edges:
         outer = e.width_m + 2 * (cfg.curb_width_m + e.sidewalk_width_m)
-        occ_build.stroke(e.centreline_m, outer + 1.0)
+        occ_build.stroke(e.centreline_m, outer + 0.4)
         occ_road.stroke(e.centreline_m, e.width_m + 2 * cfg.curb_width_m)
 
     if cfg.field_fraction > 0:
@@ -805,12 +805,13 @@ def _place_along_roads(cfg, rng, roads: RoadGraph, occ_build: _Occupancy, occ_ro
                     xy = p + side * (kerb + 0.9) * np.array([-t[1], t[0]])
                     if occ_road.point_free(xy):
                         trees.append(_tree(rng, xy, street=True))
-            s = s_lo + rng.uniform(0.0, cfg.building_gap_max_m)
-            while s < s_hi:
+            s = node_r[e.i] + 1.0 + rng.uniform(0.0, cfg.building_gap_max_m)
+            s_end = L - node_r[e.j] - 1.0
+            while s < s_end:
                 front = rng.uniform(cfg.building_frontage_min_m, cfg.building_frontage_max_m)
                 gap = rng.uniform(cfg.building_gap_min_m, cfg.building_gap_max_m)
                 s_mid = s + 0.5 * front
-                if s + front > s_hi:
+                if s + front > s_end:
                     break
                 p, t = _point_at(c, s_all, s_mid)
                 nrm = side * np.array([-t[1], t[0]])
@@ -829,11 +830,19 @@ def _place_along_roads(cfg, rng, roads: RoadGraph, occ_build: _Occupancy, occ_ro
                     continue
                 if rng.random() < cfg.building_fill_prob:
                     depth = rng.uniform(cfg.building_depth_min_m, cfg.building_depth_max_m)
-                    center = p + nrm * (base + setback + depth / 2)
-                    b = _building(cfg, rng, center, np.array([front, depth]), yaw)
-                    poly = b.footprint_m()
-                    if occ_build.free(_rect_corners(center, np.array([front - 0.4, depth - 0.4]), yaw)):
-                        occ_build.fill(poly)
+                    # where the full footprint collides (corners, curves), try smaller ones
+                    for shrink in (1.0, 0.8, 0.6):
+                        size = np.array([front * shrink, max(depth * shrink, cfg.building_depth_min_m * 0.6)])
+                        center = p + nrm * (base + setback + size[1] / 2)
+                        if occ_build.free(_rect_corners(center, size - 0.4, yaw)):
+                            break
+                    else:
+                        s += front + gap
+                        continue
+                    b = _building(cfg, rng, center, size, yaw)
+                    depth = size[1]
+                    if True:
+                        occ_build.fill(b.footprint_m())
                         buildings.append(b)
                         if setback > 2.5 and rng.random() < cfg.hedge_prob:
                             hp = p + nrm * (base + 0.8)
