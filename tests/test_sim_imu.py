@@ -79,7 +79,9 @@ def test_dead_reckoning_drifts_with_default_noise():
         imu = simulate_imu(motion, None, ImuNoiseConfig(), np.random.default_rng(seed))
         r = integrate_imu(imu, motion.T_world_body[0], motion.velocity_world_mps[0])
         drift.append(np.linalg.norm(r.position_world_m[-1, :2] - motion.position_world_m[-1, :2]))
-    assert 10.0 < np.median(drift) < 10000.0
+    # full 3-D strapdown: the attitude random walk of the gyro noise leaks gravity, hundreds of metres to km
+    # (the paper's planar IMU-only filter drifts less: tests/test_ekf.py)
+    assert 100.0 < np.median(drift) < 5000.0
 
 
 def test_so3_exp_small_and_large_angles():
