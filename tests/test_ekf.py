@@ -219,3 +219,23 @@ def test_real_kitti_logs_with_sparse_gps():
     # GPS every 10 s: the planar model drifts metres between fixes, but stays with the road; IMU only drifts far
     assert results["ekf"].ape_rmse_m < 8.0
     assert results["imu_only"].ape_rmse_m > 20 * results["ekf"].ape_rmse_m
+
+
+def test_start_between_imu_samples_uses_the_next_sample():
+    motion = random_drive_motion(8, 20.0, FLAT)
+    imu = simulate_imu(motion)
+    t0 = 5.004  # between two 100 Hz samples, while driving
+    i0 = int(np.searchsorted(motion.t_s, t0))
+    start = motion.at([t0])
+    init = InitialState(start.T_world_body[0], np.eye(3) * 1e-6, start.velocity_world_mps[0], 1e-3)
+    ekf = ImuOnlyEkf()
+    ekf.initialize(t0, init)
+    ekf.add_imu(ImuSamples(imu.t_s[i0:], imu.accel_mps2[i0:], imu.gyro_radps[i0:]))
+    s = ekf.step(6.0)
+    assert ekf.stats["gaps"] == 0
+    # no bridging noise at the start: the yaw sigma is that of a start on the sample itself
+    ref = ImuOnlyEkf()
+    ref.initialize(motion.t_s[i0], init)
+    ref.add_imu(ImuSamples(imu.t_s[i0:], imu.accel_mps2[i0:], imu.gyro_radps[i0:]))
+    assert s.cov_xy_yaw[2, 2] == pytest.approx(ref.step(6.0).cov_xy_yaw[2, 2], rel=0.01)
+    np.testing.assert_allclose(s.xy_yaw[:2], motion.at([6.0]).position_world_m[0, :2], atol=0.01)

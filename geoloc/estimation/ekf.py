@@ -337,9 +337,15 @@ class EkfEstimator(Estimator):
         a = np.concatenate([[self._t], self._buf_t[:n]])  # interval starts
         b = np.concatenate([self._buf_t[:n], [t_s]])  # interval ends
         u = np.empty((n + 1, 2))
-        u[0] = self._u if self._u is not None else (0.0, 0.0)
         u[1:] = self._buf_u[:n]
         t_u = np.concatenate([[self._t_u], self._buf_t[:n]])  # time of each interval's input sample
+        if self._u is not None:
+            u[0] = self._u
+        elif len(self._buf_t) and self._buf_t[0] - self._t <= self.cfg.max_gap_s:
+            # before the first sample after the start: hold that sample backwards (it is at most max_gap_s away)
+            u[0], t_u[0] = self._buf_u[0], self._buf_t[0]
+        else:
+            u[0] = (0.0, 0.0)
         cut = t_u + self.cfg.max_gap_s
         d_hold = np.clip(np.minimum(b, cut) - a, 0.0, None)
         d_gap = np.clip(b - np.maximum(a, cut), 0.0, None)
