@@ -584,7 +584,7 @@ def motion_along_path(
     v_t = _speed_profile(q_grid, vlim, sorted(stops), cfg, dt_ctrl)
     ctrl = np.concatenate([[0.0, 0.0], v_t, [0.0, 0.0]])
     qdot = _UniformBSpline(ctrl, -dt_ctrl, dt_ctrl)  # domain [-dt, (len(v_t)) dt]
-    # the time smoothing shortens the distance a little: scale to arrive at the end, within the speed cap
+    # scale to arrive exactly at the end of the path (the smoothing keeps distance up to rounding), within the cap
     dist = float(qdot.integral(np.array([qdot.x_end]))[0, 0])
     scale = q_end / dist
     v_peak = float(np.max(qdot.eval(np.linspace(qdot.x0, qdot.x_end, 20 * len(ctrl)))[:, 0] * np.max(g)))
