@@ -57,12 +57,25 @@ def _vnoise(x, y, seed):
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
-def ground_tone(x, y, cls, noise_amp, seed):
-    """Brightness factor of the ground at (x, y) for surface class ``cls``: multi-scale noise around 1."""
-    a = noise_amp[cls]
+def ground_tone(x, y, cls, noise_amp, seed, gmeta, stripe):
+    """Brightness factor of the ground at (x, y) for surface class ``cls``: multi-scale noise around 1, and the
+    rows of crop fields (``noise_amp[cls, 1]``) along the direction stored in the coarse ``stripe`` raster."""
+    a = noise_amp[cls, 0]
     n = 0.45 * _vnoise(x * 0.05, y * 0.05, seed + 11) + 0.3 * _vnoise(x * 0.5, y * 0.5, seed + 13)
     n += 0.25 * (2.0 * _hash01(np.int64(math.floor(x * 10.0)), np.int64(math.floor(y * 10.0)), seed + 17) - 1.0)
-    return 1.0 + a * n
+    tone = 1.0 + a * n
+    b = noise_amp[cls, 1]
+    if b > 0.0:
+        sres = gmeta[6]
+        ix = np.int64(math.floor((x - gmeta[0]) / sres))
+        iy = np.int64(math.floor((y - gmeta[1]) / sres))
+        if ix >= 0 and iy >= 0 and ix < np.int64(gmeta[7]) and iy < np.int64(gmeta[8]):
+            code = stripe[iy, ix]
+            if code < 255:
+                ang = code * (math.pi / 255.0)
+                u = (x * math.cos(ang) + y * math.sin(ang)) * (2.0 * math.pi / 2.4)
+                tone += b * math.sin(u) * (0.7 + 0.3 * _vnoise(x * 0.1, y * 0.1, seed + 23))
+    return tone
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
@@ -367,6 +380,7 @@ def cast_rays(
     max_range,
     gmeta,
     gcls,
+    stripe,
     cls_height,
     cls_rgb,
     cls_material,
@@ -470,7 +484,7 @@ def cast_rays(
             out_n[r, 0] = nx_
             out_n[r, 1] = ny_
             out_n[r, 2] = nz_
-            tone = ground_tone(hx, hy, gc, cls_noise, seed)
+            tone = ground_tone(hx, hy, gc, cls_noise, seed, gmeta, stripe)
             for ch in range(3):
                 out_rgb[r, ch] = min(max(cls_rgb[gc, ch] * tone, 0.0), 1.0)
             out_mat[r] = cls_material[gc]
@@ -614,7 +628,7 @@ def cast_rays(
 
 
 @njit(cache=True, fastmath=_FM, parallel=True)
-def ground_lookup(xy, gmeta, gcls, cls_height, cls_rgb, cls_noise, seed, out_cls, out_h, out_rgb):
+def ground_lookup(xy, gmeta, gcls, stripe, cls_height, cls_rgb, cls_noise, seed, out_cls, out_h, out_rgb):
     """Ground class, height and albedo at points xy (N, 2) (outside the raster: grass at z = 0)."""
     x0 = gmeta[0]
     y0 = gmeta[1]
@@ -631,6 +645,6 @@ def ground_lookup(xy, gmeta, gcls, cls_height, cls_rgb, cls_noise, seed, out_cls
             c = gcls[iy, ix]
         out_cls[r] = c
         out_h[r] = cls_height[c]
-        tone = ground_tone(x, y, c, cls_noise, seed)
+        tone = ground_tone(x, y, c, cls_noise, seed, gmeta, stripe)
         for ch in range(3):
             out_rgb[r, ch] = min(max(cls_rgb[c, ch] * tone, 0.0), 1.0)

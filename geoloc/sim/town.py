@@ -171,6 +171,7 @@ class GroundFeature:
         width_m: stroke width for polylines; 0 for a filled polygon.
         layer: draw layer (features are drawn by increasing layer, stable within a layer).
         round_caps: strokes end in half discs (roads, so that they join at intersections); else square ends.
+        stripe_angle_rad: direction of the rows of a crop field (tractor lines), NaN for none.
     """
 
     cls: int
@@ -178,6 +179,7 @@ class GroundFeature:
     width_m: float
     layer: int
     round_caps: bool = False
+    stripe_angle_rad: float = float("nan")
 
 
 @dataclass(frozen=True, eq=False)
@@ -529,12 +531,26 @@ def generate_town(seed: int, config: TownConfig | str = "suburban") -> Town:
         occ_build.stroke(e.centreline_m, outer + 0.4)
         occ_road.stroke(e.centreline_m, e.width_m + 2 * cfg.curb_width_m)
 
+    occ_field = _Occupancy(occ_bounds)  # crop fields (no trees in them)
+    field_hedges: list[Hedge] = []
     if cfg.field_fraction > 0:
-        ground += _make_fields(cfg, rng, bounds)
+        fields, field_hedges = _make_fields(cfg, rng, bounds, occ_field)
+        ground += fields
     ground += _road_ground(cfg, rng, roads)
     buildings, hedges, trees, lots, slots = _place_along_roads(cfg, rng, roads, occ_build, occ_road)
     ground += lots
-    trees += _park_trees(cfg, rng, bounds, occ_build, roads)
+    if cfg.field_fraction > 0:  # farmyards: grass and gravel around the buildings, over the fields
+        for b in buildings:
+            yard = _rect_corners(b.center_m, b.size_m + 12.0, b.yaw_rad)
+            ground.append(GroundFeature(GroundClass.GRASS, yard, 0.0, LAYER_VERGE))
+            ground.append(
+                GroundFeature(
+                    GroundClass.GRAVEL, _rect_corners(b.center_m, b.size_m + 4.0, b.yaw_rad), 0.0, LAYER_VERGE
+                )
+            )
+        # hedgerows stay out of roads and farmyards
+        hedges += [h for h in field_hedges if occ_build.free(_hedge_box(h))]
+    trees += _park_trees(cfg, rng, bounds, occ_build, occ_field)
     ground.sort(key=lambda g: g.layer)
     slots_arr = (
         ParkingSlots(
@@ -708,13 +724,11 @@ def _road_ground(cfg: TownConfig, rng: np.random.Generator, roads: RoadGraph) ->
             continue
         inner = _sub_polyline(c, s0, s1)
         per_dir = max(e.lanes // 2, 1)
-        if e.arterial or rng.random() < cfg.centre_line_solid_prob:
+        if e.arterial:  # double solid centre line
+            for side in (-1, 1):
+                out.append(GroundFeature(GroundClass.MARKING, offset_polyline(inner, side * 0.2), 0.15, LAYER_MARKING))
+        elif rng.random() < cfg.centre_line_solid_prob:
             out.append(GroundFeature(GroundClass.MARKING, inner, 0.15, LAYER_MARKING))
-            if e.arterial:
-                for side in (-1, 1):
-                    out.append(
-                        GroundFeature(GroundClass.MARKING, offset_polyline(inner, side * 0.3), 0.15, LAYER_MARKING)
-                    )
         else:
             out += _dashes(inner, 0.0, 3.0, 6.0, 0.12)
         for k in range(1, per_dir):
@@ -756,9 +770,13 @@ def _dashes(line: np.ndarray, offset_m: float, dash_m: float, period_m: float, w
     return out
 
 
-def _make_fields(cfg: TownConfig, rng: np.random.Generator, bounds) -> list[GroundFeature]:
-    """A patchwork of crop parcels over the whole area (roads and verges are drawn over it)."""
-    out = []
+def _make_fields(
+    cfg: TownConfig, rng: np.random.Generator, bounds, occ_field: _Occupancy
+) -> tuple[list[GroundFeature], list[Hedge]]:
+    """A patchwork of crop parcels over the whole area (roads, verges and yards are drawn over it), with
+    hedgerows along some parcel edges."""
+    out: list[GroundFeature] = []
+    hedges: list[Hedge] = []
     x0, y0, x1, y1 = bounds[0] - 40, bounds[1] - 40, bounds[2] + 40, bounds[3] + 40
     y = y0
     while y < y1:
@@ -769,10 +787,14 @@ def _make_fields(cfg: TownConfig, rng: np.random.Generator, bounds) -> list[Grou
             if rng.random() < cfg.field_fraction:
                 cls = _FIELD_CLASSES[int(rng.integers(len(_FIELD_CLASSES)))]
                 poly = np.array([[x + 1, y + 1], [x + w - 1, y + 1], [x + w - 1, y + h - 1], [x + 1, y + h - 1]])
-                out.append(GroundFeature(cls, poly, 0.0, LAYER_FIELD))
+                rows = (0.0 if w > h else 0.5 * math.pi) + rng.normal(0.0, 0.05)
+                out.append(GroundFeature(cls, poly, 0.0, LAYER_FIELD, stripe_angle_rad=float(rows)))
+                occ_field.fill(poly)
+            if rng.random() < cfg.hedge_prob:
+                hedges.append(_hedge(rng, np.array([[x, y], [x + w, y]]), hedgerow=True))
             x += w
         y += h
-    return out
+    return out, hedges
 
 
 def _place_along_roads(cfg, rng, roads: RoadGraph, occ_build: _Occupancy, occ_road: _Occupancy):
@@ -932,12 +954,20 @@ def _tree(rng: np.random.Generator, xy, street: bool) -> Tree:
     )
 
 
-def _hedge(rng: np.random.Generator, line: np.ndarray) -> Hedge:
+def _hedge(rng: np.random.Generator, line: np.ndarray, hedgerow: bool = False) -> Hedge:
     rgb = np.array([0.14, 0.27, 0.10]) * rng.uniform(0.85, 1.15, 3)
+    if hedgerow:  # field boundaries: wide, tall, ragged
+        return Hedge(line, float(rng.uniform(1.5, 3.0)), float(rng.uniform(1.8, 3.5)), np.clip(rgb * 0.9, 0, 1))
     return Hedge(line, float(rng.uniform(0.6, 1.1)), float(rng.uniform(1.0, 1.9)), np.clip(rgb, 0, 1))
 
 
-def _park_trees(cfg, rng, bounds, occ_build: _Occupancy, roads: RoadGraph) -> list[Tree]:
+def _hedge_box(h: Hedge) -> np.ndarray:
+    a, b = h.points_m[0], h.points_m[-1]
+    d = b - a
+    return _rect_corners(0.5 * (a + b), np.array([np.hypot(*d), h.width_m]), math.atan2(d[1], d[0]))
+
+
+def _park_trees(cfg, rng, bounds, occ_build: _Occupancy, occ_field: _Occupancy) -> list[Tree]:
     area_ha = (bounds[2] - bounds[0]) * (bounds[3] - bounds[1]) / 1e4
     n = int(rng.poisson(cfg.park_tree_density_per_ha * area_ha))
     out = []
@@ -946,7 +976,7 @@ def _park_trees(cfg, rng, bounds, occ_build: _Occupancy, roads: RoadGraph) -> li
     for _ in range(n):
         c = centres[int(rng.integers(len(centres)))]
         xy = c + rng.normal(0.0, 12.0, 2)
-        if occ_build.point_free(xy):
+        if occ_build.point_free(xy) and occ_field.point_free(xy):
             out.append(_tree(rng, xy, street=False))
             occ_build.fill(_rect_corners(xy, np.array([1.5, 1.5]), 0.0))
     return out

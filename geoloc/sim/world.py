@@ -505,7 +505,11 @@ class World:
         self.cls_height[[GroundClass.SIDEWALK, GroundClass.CURB]] = CURB_HEIGHT_M
         self.cls_material = np.array([_CLASS_MATERIAL[GroundClass(c)] for c in range(n)], np.uint8)
         self.cls_reflect = np.array([REFLECTANCE[Material(m)] for m in self.cls_material], np.float32)
-        self.cls_noise = np.array([_CLASS_NOISE[GroundClass(c)] for c in range(n)], np.float64)
+        self.cls_noise = np.zeros((n, 2), np.float64)  # (texture noise, crop row contrast)
+        for c in range(n):
+            self.cls_noise[c, 0] = _CLASS_NOISE[GroundClass(c)]
+        self.cls_noise[[GroundClass.FIELD_WHEAT, GroundClass.FIELD_GREEN, GroundClass.FIELD_RAPESEED], 1] = 0.1
+        self.cls_noise[GroundClass.FIELD_SOIL, 1] = 0.18
 
     def _rasterise_ground(self) -> None:
         cfg = self.config
@@ -542,7 +546,17 @@ class World:
             else:
                 cv2.fillPoly(img, [np.round(px * one).astype(np.int32)], int(g.cls), cv2.LINE_8, shift)
         self.ground_cls = img
-        self._gmeta = np.array([self._gx0, self._gy0, res, w, h, CURB_HEIGHT_M], np.float64)
+        # crop row directions on a coarse raster (255: no rows)
+        sres = 1.0
+        sw, sh = int(math.ceil(w * res / sres)), int(math.ceil(h * res / sres))
+        stripe = np.full((sh, sw), 255, np.uint8)
+        for g in self.town.ground:
+            if g.width_m == 0 and math.isfinite(g.stripe_angle_rad):
+                code = int(round((g.stripe_angle_rad % math.pi) / math.pi * 255.0)) % 255
+                px = (g.points_m - [self._gx0, self._gy0]) / sres - 0.5
+                cv2.fillPoly(stripe, [np.round(px * one).astype(np.int32)], code, cv2.LINE_8, shift)
+        self._stripe = stripe
+        self._gmeta = np.array([self._gx0, self._gy0, res, w, h, CURB_HEIGHT_M, sres, sw, sh], np.float64)
 
     def _make_parked(self, rng: np.random.Generator) -> Vehicles:
         slots = self.town.parking_slots
@@ -791,6 +805,7 @@ class World:
             float(max_range_m),
             self._gmeta,
             self.ground_cls,
+            self._stripe,
             self.cls_height,
             self.cls_rgb,
             self.cls_material,
@@ -856,6 +871,7 @@ class World:
             xy,
             self._gmeta,
             self.ground_cls,
+            self._stripe,
             self.cls_height,
             self.cls_rgb,
             self.cls_noise,
