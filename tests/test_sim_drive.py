@@ -17,6 +17,7 @@ from geoloc.io.kitti360 import read_kitti360_drive
 from geoloc.sim.drive import load_simulation_config, plan_drive, simulate_drive
 from geoloc.sim.imu import ImuNoiseConfig, integrate_imu, simulate_imu
 from geoloc.sim.town import GroundClass, generate_town, load_town_config
+from runners.cli import main as cli_main
 
 SEQ = "2013_05_28_drive_0000_sync"
 TINY = [
@@ -95,7 +96,13 @@ def test_same_config_same_bytes_and_resume(tiny, tmp_path):
     cfg, root, _ = tiny
     expected = _tree_bytes(root)
     again = tmp_path / "again"
-    simulate_drive(again, cfg, progress=False)
+    # the second run through the command line: its flags and overrides make the same config
+    flags = {"seed": "--seed", "style": "--style", "duration_s": "--duration-s"}
+    argv = ["simulate", "--out", str(again), "--no-progress"]
+    for item in TINY:
+        key, value = item.split("=", 1)
+        argv += [flags[key], value] if key in flags else [item]
+    assert cli_main(argv) == 0
     got = _tree_bytes(again)
     assert sorted(got) == sorted(expected)
     assert [k for k in expected if got[k] != expected[k]] == []

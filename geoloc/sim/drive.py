@@ -135,6 +135,11 @@ class SimulationConfig:
             raise ValueError(f"render_every={self.render_every}: must be >= 1")
         if not 0.5 <= self.frame_rate_hz <= 100.0:
             raise ValueError(f"frame_rate_hz={self.frame_rate_hz}: expected 0.5 to 100 Hz")
+        if self.rig.kind != "kitti360":
+            raise ValueError(
+                f"rig.kind={self.rig.kind!r}: a drive is written in the KITTI-360 layout, which holds the kitti360 "
+                "rig (image_00/01 pinhole, image_02/03 MEI); other rigs are for SensorSimulator in memory"
+            )
         if self.imu.rate_hz < self.frame_rate_hz:
             raise ValueError(f"imu.rate_hz={self.imu.rate_hz}: must be at least frame_rate_hz={self.frame_rate_hz}")
 
