@@ -99,3 +99,20 @@ def test_route_rejects_bad_input(town):
         plan_route(town.roads, 0.0, np.random.default_rng(0))
     with pytest.raises(ValueError, match="start_edge"):
         plan_route(town.roads, 100.0, np.random.default_rng(0), start_edge=10_000)
+
+
+@pytest.mark.parametrize("duration_s", [30.0, pytest.param(1800.0, marks=pytest.mark.slow)])
+def test_drives_last_30_s_to_30_min_inside_the_town(duration_s):
+    from geoloc.sim.drive import load_simulation_config, plan_drive
+
+    cfg = load_simulation_config(None, [f"duration_s={duration_s}", "seed=2"])
+    town = generate_town(cfg.seed, load_town_config(cfg.style))
+    route, motion = plan_drive(town, cfg)
+    assert motion.duration_s == pytest.approx(duration_s)
+    np.testing.assert_allclose(np.diff(motion.t_s), 1.0 / cfg.imu.rate_hz, atol=1e-9)
+    xmin, ymin, xmax, ymax = town.bounds_m
+    xy = motion.position_world_m[:, :2]
+    margin = 0.5 * cfg.speed.max_speed_mps  # border roads may bulge a little outside the bounds
+    assert np.all(xy >= [xmin - 60 - margin, ymin - 60 - margin]) and np.all(xy <= [xmax + 60, ymax + 60])
+    assert motion.speed_mps.max() <= cfg.speed.max_speed_mps + 1e-6
+    assert route.length_m >= np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1)) - 1.0
