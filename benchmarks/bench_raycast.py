@@ -108,27 +108,31 @@ def bench_style(style: str, n_frames: int, seed: int) -> dict:
     world.raycast(np.zeros((16, 3)) + [0, 0, 1.7], ldirs[:16], 120.0, t_s=0.0)  # JIT (cached) warm-up
     rng = np.random.default_rng(seed)
     times = {"lidar": 0.0, "camera": 0.0, "shadow": 0.0}
+    cpu = {"lidar": 0.0, "camera": 0.0, "shadow": 0.0}
     counts = {"lidar": 0, "camera": 0, "shadow": 0}
     for k, (xy, yaw) in enumerate(poses(world, n_frames, rng)):
         R = rot_z(yaw)
         t_s = 0.1 * k
         o = np.array([xy[0], xy[1], LIDAR_HEIGHT_M])
         d = ldirs @ R.T
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         world.raycast(np.broadcast_to(o, d.shape), d, 120.0, t_s=t_s)
         times["lidar"] += time.perf_counter() - t0
+        cpu["lidar"] += time.process_time() - c0
         counts["lidar"] += len(d)
         o = np.array([xy[0], xy[1], CAMERA_HEIGHT_M])
         d = cdirs @ R.T
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         h = world.raycast(np.broadcast_to(o, d.shape), d, 1600.0, t_s=t_s)
         times["camera"] += time.perf_counter() - t0
+        cpu["camera"] += time.process_time() - c0
         counts["camera"] += len(d)
         lit = np.isfinite(h.range_m) & (h.normal_world @ world.sun_dir_world.astype(np.float32) > 0)
         p = h.point_world_m[lit] + 0.05 * h.normal_world[lit]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         world.raycast(p, np.broadcast_to(world.sun_dir_world, p.shape), 300.0, t_s=t_s)
         times["shadow"] += time.perf_counter() - t0
+        cpu["shadow"] += time.process_time() - c0
         counts["shadow"] += len(p)
     total_rays = sum(counts.values())
     total_s = sum(times.values())
@@ -141,6 +145,9 @@ def bench_style(style: str, n_frames: int, seed: int) -> dict:
         "rays_per_frame": {k: v // n_frames for k, v in counts.items()},
         "mrays_per_s": {k: round(counts[k] / times[k] / 1e6, 3) for k in counts},
         "mrays_per_s_all": round(total_rays / total_s / 1e6, 3),
+        # per CPU-second of this process (all its threads): the throughput of one free core, unaffected by other
+        # processes competing for the cores; two free cores give about twice this
+        "mrays_per_cpu_s_all": round(total_rays / sum(cpu.values()) / 1e6, 3),
         "raycast_s_per_frame": round(total_s / n_frames, 4),
     }
     # aerial tiles: a 4 x 4 tile block (about 200 m x 200 m at zoom 19) of the aerial epoch
@@ -173,6 +180,7 @@ def main() -> int:
     worst = min(r["mrays_per_s_all"] for r in results)
     out = {
         "benchmark": "bench_raycast",
+        "load_avg_1min": round(os.getloadavg()[0], 2),
         "machine": {
             "cpus": os.cpu_count(),
             "numba_threads": numba.get_num_threads(),
@@ -184,14 +192,15 @@ def main() -> int:
         "styles": results,
     }
     write_text_atomic(args.out, json.dumps(out, indent=2) + "\n")
-    cols = ["style", "build s", "lidar", "camera", "shadow", "all", "s/frame", "tile s", "s/km2"]
+    cols = ["style", "build s", "lidar", "camera", "shadow", "all", "per cpu", "s/frame", "tile s", "s/km2"]
     hdr = f"{cols[0]:9s} " + " ".join(f"{c:>8s}" for c in cols[1:])
     print(hdr + "   (Mrays/s; frame = lidar + 4 cameras + shadows)")
     for r in results:
         m = r["mrays_per_s"]
         print(
             f"{r['style']:9s} {r['town_s'] + r['world_build_s']:8.2f} {m['lidar']:8.2f} {m['camera']:8.2f} "
-            f"{m['shadow']:8.2f} {r['mrays_per_s_all']:8.2f} {r['raycast_s_per_frame']:8.3f} "
+            f"{m['shadow']:8.2f} {r['mrays_per_s_all']:8.2f} {r['mrays_per_cpu_s_all']:8.2f} "
+            f"{r['raycast_s_per_frame']:8.3f} "
             f"{r['aerial']['s_per_tile']:8.3f} {r['aerial']['s_per_km2']:8.1f}"
         )
     print(

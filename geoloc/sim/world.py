@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import IntEnum
 
 import cv2
@@ -247,13 +247,17 @@ class MovingVehicles:
     speed_mps: np.ndarray
     size_m: np.ndarray
     rgb: np.ndarray
+    arc_m: tuple[np.ndarray, ...] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "arc_m", tuple(polyline_lengths_m(p) for p in self.paths_m))
 
     def poses_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Positions (V, 2) and headings (V,) of the vehicles at time ``t_s``."""
         xy = np.zeros((len(self.s0_m), 2))
         yaw = np.zeros(len(self.s0_m))
         for k, path in enumerate(self.paths_m):
-            s = polyline_lengths_m(path)
+            s = self.arc_m[k]
             length = s[-1]
             sk = (self.s0_m[k] + self.speed_mps[k] * t_s) % length
             i = int(np.clip(np.searchsorted(s, sk) - 1, 0, len(path) - 2))
@@ -397,32 +401,45 @@ def _gabled_planes(cx, cy, yaw, half_l, half_w, eave, ridge):
     return planes, kinds, paux, corners
 
 
-def _car_parts(cx, cy, yaw, length, width, height):
-    """Body box and glass cabin (sloped windscreens) of a car: list of (planes, kinds, paux, z_top)."""
+#: Plane kinds of a car's two parts: the body (4 sides, top, bottom) and the glass cabin (4 glass, top, bottom).
+_CAR_KINDS = np.array(
+    [[rc.FACE_SIDE] * 4 + [rc.FACE_TOP, rc.FACE_BOTTOM], [rc.FACE_GLASS] * 4 + [rc.FACE_TOP, rc.FACE_BOTTOM]], np.int8
+)
+
+
+def _car_planes(xy_m: np.ndarray, yaw_rad: np.ndarray, size_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Planes of cars: a body box and a glass cabin with sloped windscreens (kinds: ``_CAR_KINDS``).
+
+    Args:
+        xy_m: (V, 2) centres; yaw_rad: (V,); size_m: (V, 3) length, width, height.
+
+    Returns:
+        planes (V, 2, 6, 4) as ``n . p <= d`` rows, and the parts' top heights (V, 2).
+    """
+    n = len(yaw_rad)
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    a = np.stack([c, s], 1)
+    b = np.stack([-s, c], 1)
+    length, width, height = size_m[:, 0], size_m[:, 1], size_m[:, 2]
     body_top = 0.55 * height
-    body = _box_planes(cx, cy, yaw, 0.5 * length, 0.5 * width, 0.18, body_top)
-    c, s = math.cos(yaw), math.sin(yaw)
-    ctr = np.array([cx, cy])
-    a = np.array([c, s])
-    cab = _box_planes(
-        cx - 0.05 * length * c,
-        cy - 0.05 * length * s,
-        yaw,
-        0.3 * length,
-        0.45 * width,
-        body_top,
-        height,
-        top_kind=rc.FACE_TOP,
-        side_kind=rc.FACE_GLASS,
-    )
-    planes, kinds, paux = cab[0].copy(), cab[1].copy(), cab[2].copy()
-    # tilt the front and rear cabin planes into windscreens
-    for k, sign in ((0, 1.0), (1, -1.0)):
-        tilt = math.radians(55.0 if sign > 0 else 35.0)
-        n = np.array([sign * a[0] * math.cos(tilt), sign * a[1] * math.cos(tilt), math.sin(tilt)])
-        p_base = np.array([*(ctr - 0.05 * length * a + sign * 0.36 * length * a), body_top])
-        planes[k] = [n[0], n[1], n[2], float(n @ p_base)]
-    return [(body[0], body[1], body[2], body_top), (planes, kinds, paux, height)]
+    out = np.zeros((n, 2, 6, 4))
+
+    def box(part, ctr, hl, hw, z0, z1):
+        for k, (nv, h) in enumerate(((a, hl), (-a, hl), (b, hw), (-b, hw))):
+            out[:, part, k, :2] = nv
+            out[:, part, k, 3] = np.einsum("ij,ij->i", nv, ctr) + h
+        out[:, part, 4, 2], out[:, part, 4, 3] = 1.0, z1
+        out[:, part, 5, 2], out[:, part, 5, 3] = -1.0, -z0
+
+    box(0, xy_m, 0.5 * length, 0.5 * width, np.full(n, 0.18), body_top)
+    cab_ctr = xy_m - (0.05 * length)[:, None] * a
+    box(1, cab_ctr, 0.3 * length, 0.45 * width, body_top, height)
+    for k, sign, tilt in ((0, 1.0, math.radians(55.0)), (1, -1.0, math.radians(35.0))):  # windscreens
+        nv = np.column_stack([sign * a * math.cos(tilt), np.full(n, math.sin(tilt))])
+        base = np.column_stack([cab_ctr + (sign * 0.36 * length)[:, None] * a, body_top])
+        out[:, 1, k, :3] = nv
+        out[:, 1, k, 3] = np.einsum("ij,ij->i", nv, base)
+    return out, np.stack([body_top, height], 1)
 
 
 def _stable_seed(*parts) -> int:
@@ -474,6 +491,7 @@ class World:
         self._rasterise_ground()
         self.parked = self._make_parked(rng)
         self.moving = self._make_moving(rng)
+        self._dyn_cache = None
         self._build_objects(rng)
         return self
 
@@ -669,20 +687,22 @@ class World:
                 )
         pk = self.parked
         glass = np.array(_GLASS_RGB)
+        car_planes, car_tops = _car_planes(pk.xy_m, pk.yaw_rad, pk.size_m)
+        no_aux = np.zeros((6, 2))
         for k in range(len(pk.yaw_rad)):
-            for planes, kinds, paux, ztop in _car_parts(*pk.xy_m[k], pk.yaw_rad[k], *pk.size_m[k]):
-                r = 0.5 * math.hypot(pk.size_m[k, 0], pk.size_m[k, 1])
-                x, y = pk.xy_m[k]
+            r = 0.5 * math.hypot(pk.size_m[k, 0], pk.size_m[k, 1])
+            x, y = pk.xy_m[k]
+            for part in range(2):
                 pb.poly(
-                    planes,
-                    kinds,
-                    paux,
+                    car_planes[k, part],
+                    _CAR_KINDS[part],
+                    no_aux,
                     rc.SHADE_VEHICLE,
                     Material.VEHICLE,
                     pk.rgb[k],
                     glass,
                     {5: REFLECTANCE[Material.VEHICLE]},
-                    (x - r, y - r, x + r, y + r, ztop),
+                    (x - r, y - r, x + r, y + r, car_tops[k, part]),
                 )
         arr = pb.arrays()
         self._prims = arr
@@ -734,42 +754,38 @@ class World:
 
     def _dynamic(self, t_s: float | None, box_xy: tuple[np.ndarray, np.ndarray] | None, radius_m: float):
         """Kernel arrays of the moving vehicles at ``t_s`` (none for ``t_s=None``) within ``radius_m`` of the
-        box (lo (2,), hi (2,)) of the ray origins."""
-        empty = (
-            np.zeros((0, 6)),
-            np.zeros((0, 4)),
-            np.zeros(0, np.int8),
-            np.zeros((0, 3), np.float32),
-            np.zeros((0, 3), np.float32),
-        )
+        box (lo (2,), hi (2,)) of the ray origins. The vehicles' primitives at the last ``t_s`` are kept, since a
+        sensor frame casts several batches at one time."""
         mv = self.moving
         if t_s is None or len(mv.s0_m) == 0:
-            return empty
-        xy, yaw = mv.poses_at(float(t_s))
-        sel = np.arange(len(yaw))
+            return _EMPTY_DYNAMIC
+        key = float(t_s)
+        cached = self._dyn_cache
+        if cached is None or cached[0] != key:
+            xy, yaw = mv.poses_at(key)
+            planes, tops = _car_planes(xy, yaw, mv.size_m)
+            v = len(yaw)
+            geo = np.zeros((v, 2, 6))
+            geo[:, :, 0] = np.arange(2 * v).reshape(v, 2) * 6
+            geo[:, :, 1] = 6
+            geo[:, :, 2:4] = xy[:, None, :]
+            geo[:, :, 4] = 0.5 * tops
+            geo[:, :, 5] = 0.5 * np.sqrt((mv.size_m[:, None, 0] ** 2 + mv.size_m[:, None, 1] ** 2) + tops**2)
+            arrays = (
+                geo.reshape(-1, 6),
+                planes.reshape(-1, 4),
+                np.tile(_CAR_KINDS.ravel(), v),
+                np.repeat(mv.rgb.astype(np.float32), 2, axis=0),
+                np.tile(np.array(_GLASS_RGB, np.float32), (2 * v, 1)),
+            )
+            cached = (key, arrays)
+            self._dyn_cache = cached
+        geo, planes, kinds, rgb, rgb2 = cached[1]
         if box_xy is not None:
-            gap = np.maximum(np.maximum(box_xy[0] - xy, xy - box_xy[1]), 0.0)
-            sel = np.flatnonzero(np.hypot(gap[:, 0], gap[:, 1]) <= radius_m + 5.0)
-        geo, planes, kinds, rgb, rgb2 = [], [], [], [], []
-        nq = 0
-        for k in sel:
-            for pl, kd, _, ztop in _car_parts(*xy[k], yaw[k], *mv.size_m[k]):
-                r = 0.5 * math.sqrt(mv.size_m[k, 0] ** 2 + mv.size_m[k, 1] ** 2 + ztop**2)
-                geo.append([nq, len(pl), xy[k, 0], xy[k, 1], 0.5 * ztop, r])
-                planes.append(pl)
-                kinds.append(kd)
-                rgb.append(mv.rgb[k])
-                rgb2.append(_GLASS_RGB)
-                nq += len(pl)
-        if not geo:
-            return empty
-        return (
-            np.array(geo, np.float64),
-            np.concatenate(planes),
-            np.concatenate(kinds).astype(np.int8),
-            np.array(rgb, np.float32),
-            np.array(rgb2, np.float32),
-        )
+            gap = np.maximum(np.maximum(box_xy[0] - geo[:, 2:4], geo[:, 2:4] - box_xy[1]), 0.0)
+            sel = np.hypot(gap[:, 0], gap[:, 1]) <= radius_m + geo[:, 5]
+            geo, rgb, rgb2 = geo[sel], rgb[sel], rgb2[sel]
+        return geo, planes, kinds, rgb, rgb2
 
     def raycast(
         self, origins_world: np.ndarray, dirs_world: np.ndarray, max_range_m: float, t_s: float | None = None
@@ -881,6 +897,15 @@ class World:
             rgb,
         )
         return cls_, h, rgb
+
+
+_EMPTY_DYNAMIC = (
+    np.zeros((0, 6)),
+    np.zeros((0, 4)),
+    np.zeros(0, np.int8),
+    np.zeros((0, 3), np.float32),
+    np.zeros((0, 3), np.float32),
+)
 
 
 def _car_looks(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
