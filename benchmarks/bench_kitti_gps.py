@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from geoloc.config import load_config  # noqa: E402
 from geoloc.io.atomic import write_text_atomic  # noqa: E402
 from geoloc.io.gtsam_kitti import gtsam_kitti_drive  # noqa: E402
+from geoloc.metrics import evaluate_trajectory  # noqa: E402
 from runners._estimators import (  # noqa: E402
     StartConfig,
     comparison_dict,
@@ -86,6 +87,14 @@ def main(argv: list[str] | None = None) -> int:
             "gtsam_example": {"held_out_rmse_m": 0.77, "all_rmse_m": 0.73, "update_ms_median": 0.47},
         },
     )
+    # the first 10 s have no fix and an unknown velocity: also the held-out epochs after the first fix
+    t_fix = inputs.measurements[0].t_s
+    after = inputs.held_out_t_s[inputs.held_out_t_s > t_fix]
+    print(f"\nheld-out RMSE after the first fix ({len(after)} epochs):")
+    for r in runs:
+        m = evaluate_trajectory(r.trajectory, inputs.ground_truth, t_eval_s=after)
+        result["estimators"][r.label]["held_out_after_first_fix"] = m.to_dict()
+        print(f"  {r.label:<16}{m.ape_rmse_m:>10.3f} m (mean {m.ape_mean_m:.3f} m, max {m.ape_max_m:.3f} m)")
     smoothed = {r.label: r.metrics_held_out.ape_rmse_m for r in runs if r.label in ("batch", "isam2_smoothed")}
     isam2 = result["estimators"]["isam2_online"]
     print(f"\niSAM2 per update: median {isam2['update_ms_median']:.3f} ms, p95 {isam2['update_ms_p95']:.3f} ms")

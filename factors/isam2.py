@@ -125,6 +125,7 @@ class Isam2Estimator(Estimator):
         params.setRelinearizeThreshold(c.relinearize_threshold)
         params.relinearizeSkip = c.relinearize_skip
         params.setFactorization(c.factorization)
+        params.findUnusedFactorSlots = True  # reuse the slots of marginalised factors: the graph stays small
         lag = c.lag_s if c.lag_s > 0 else _INFINITE_LAG_S
         return gtsam.IncrementalFixedLagSmoother(lag, params)
 
