@@ -207,24 +207,33 @@ def test_raycast_is_deterministic_and_reports_many_materials(town, drive_world):
     np.testing.assert_array_equal(drive_world.ground_cls, w2.ground_cls)
 
 
-def test_moving_vehicles_follow_time(drive_world):
-    mv = drive_world.moving
+def test_moving_vehicles_follow_time(town):
+    world = World.from_town(town, "drive", 1, WorldConfig(margin_m=30.0))
+    mv = world.moving
     assert len(mv.s0_m) > 0
-    xy0, yaw0 = mv.poses_at(10.0)
+    xy0, _ = mv.poses_at(10.0)
     xy1, _ = mv.poses_at(11.0)
     step = np.linalg.norm(xy1 - xy0, axis=1)
     np.testing.assert_allclose(np.median(step / mv.speed_mps), 1.0, atol=0.05)
-    # a ray down onto a moving car hits it at that time only (the car is gone 10 s later)
-    k = 0
-    o = np.array([[xy0[k, 0], xy0[k, 1], 30.0]])
-    at = cast(drive_world, o, DOWN, 100.0, t_s=10.0)
-    later = cast(drive_world, o, DOWN, 100.0, t_s=20.0)
-    static = cast(drive_world, o, DOWN, 100.0, t_s=None)
-    assert at.material[0] in (Material.VEHICLE, Material.VEHICLE_WINDOW, Material.TREE_CANOPY)
-    if at.material[0] != Material.TREE_CANOPY:
-        assert at.point_world_m[0, 2] > 1.0
-        assert later.material[0] not in (Material.VEHICLE, Material.VEHICLE_WINDOW) or later.range_m[0] != at.range_m[0]
-        assert static.range_m[0] > at.range_m[0]
+    # rays down onto the moving cars at t = 10 s hit them (where no tree covers them) and only at that time
+    o = np.column_stack([xy0, np.full(len(xy0), 30.0)])
+    down = np.tile(DOWN, (len(o), 1))
+    static = world.raycast(o, down, 100.0, t_s=None)
+    open_sky = np.isin(static.material, [Material.ROAD, Material.MARKING])
+    assert open_sky.sum() >= 3
+    at = world.raycast(o, down, 100.0, t_s=10.0)
+    later = world.raycast(o, down, 100.0, t_s=20.0)
+    car = (Material.VEHICLE, Material.VEHICLE_WINDOW)
+    assert np.isin(at.material[open_sky], car).all()
+    assert (at.point_world_m[open_sky, 2] > 1.0).all()
+    assert np.isin(later.material[open_sky], car).mean() < 0.5
+    # the ego path keeps the traffic out of the simulated vehicle
+    k = int(np.flatnonzero(open_sky)[0])
+    world.set_ego_path(np.array([0.0, 100.0]), np.tile(xy0[k], (2, 1)), clearance_m=3.0)
+    gone = world.raycast(o[k : k + 1], down[:1], 100.0, t_s=10.0)
+    assert gone.material[0] not in car
+    with pytest.raises(ValueError, match="set_ego_path"):
+        world.set_ego_path(np.array([1.0, 0.0]), np.zeros((2, 2)))
 
 
 def test_aerial_epoch_differs_from_drive(drive_world, aerial_world):

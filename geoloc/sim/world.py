@@ -492,6 +492,7 @@ class World:
         self.parked = self._make_parked(rng)
         self.moving = self._make_moving(rng)
         self._dyn_cache = None
+        self._ego = None
         self._build_objects(rng)
         return self
 
@@ -752,6 +753,25 @@ class World:
 
     # ------------------------------------------------------------------ queries
 
+    def set_ego_path(self, t_s: np.ndarray, xy_m: np.ndarray, clearance_m: float = 8.0) -> None:
+        """Declares the simulated vehicle's own path, so that the traffic never drives through it.
+
+        The moving vehicles follow their lanes without seeing the ego vehicle; from now on, at a query time t,
+        those within ``clearance_m`` of the ego position at t (linearly interpolated) are left out of every ray
+        cast of that time. Call it once after planning the drive; ``None`` arguments are not accepted.
+
+        Args:
+            t_s: (K,) increasing times.
+            xy_m: (K, 2) ego positions at those times, world metres.
+            clearance_m: radius around the ego vehicle kept free of moving vehicles.
+        """
+        t_s = np.asarray(t_s, np.float64).ravel()
+        xy_m = np.asarray(xy_m, np.float64)
+        if xy_m.shape != (len(t_s), 2) or len(t_s) < 1 or np.any(np.diff(t_s) <= 0):
+            raise ValueError(f"set_ego_path: t_s {t_s.shape} increasing and xy_m {xy_m.shape} (K, 2) required")
+        self._ego = (t_s, xy_m, float(clearance_m))
+        self._dyn_cache = None
+
     def _dynamic(self, t_s: float | None, box_xy: tuple[np.ndarray, np.ndarray] | None, radius_m: float):
         """Kernel arrays of the moving vehicles at ``t_s`` (none for ``t_s=None``) within ``radius_m`` of the
         box (lo (2,), hi (2,)) of the ray origins. The vehicles' primitives at the last ``t_s`` are kept, since a
@@ -763,19 +783,25 @@ class World:
         cached = self._dyn_cache
         if cached is None or cached[0] != key:
             xy, yaw = mv.poses_at(key)
-            planes, tops = _car_planes(xy, yaw, mv.size_m)
+            keep = np.ones(len(yaw), bool)
+            if self._ego is not None:
+                et, exy, clear = self._ego
+                ego = np.array([np.interp(key, et, exy[:, 0]), np.interp(key, et, exy[:, 1])])
+                keep = np.hypot(*(xy - ego).T) > clear + 0.5 * mv.size_m[:, 0]
+            xy, yaw, size, paint = xy[keep], yaw[keep], mv.size_m[keep], mv.rgb[keep]
+            planes, tops = _car_planes(xy, yaw, size)
             v = len(yaw)
             geo = np.zeros((v, 2, 6))
             geo[:, :, 0] = np.arange(2 * v).reshape(v, 2) * 6
             geo[:, :, 1] = 6
             geo[:, :, 2:4] = xy[:, None, :]
             geo[:, :, 4] = 0.5 * tops
-            geo[:, :, 5] = 0.5 * np.sqrt((mv.size_m[:, None, 0] ** 2 + mv.size_m[:, None, 1] ** 2) + tops**2)
+            geo[:, :, 5] = 0.5 * np.sqrt((size[:, None, 0] ** 2 + size[:, None, 1] ** 2) + tops**2)
             arrays = (
                 geo.reshape(-1, 6),
                 planes.reshape(-1, 4),
                 np.tile(_CAR_KINDS.ravel(), v),
-                np.repeat(mv.rgb.astype(np.float32), 2, axis=0),
+                np.repeat(paint.astype(np.float32), 2, axis=0),
                 np.tile(np.array(_GLASS_RGB, np.float32), (2 * v, 1)),
             )
             cached = (key, arrays)
