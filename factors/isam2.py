@@ -10,7 +10,8 @@ the smoothed result), so the per-update cost depends on the window, not on the l
 Fallback: when an update throws (``IndeterminantLinearSystemException``, raised as RuntimeError by gtsam 4.3's
 stricter conditioning checks), the smoother is re-seeded: a fresh one starts from the last good state, with
 priors from its marginal covariance (inflated by ``fallback_cov_inflation``), and the failed epoch is added
-again; if that fails too, it is added once more without its measurement. Every fallback is logged (warning) and
+again; if that fails, the same with QR factorization (kept from then on), and last without its measurement.
+Every fallback is logged (warning) and
 listed in :attr:`Isam2Estimator.fallbacks`; the drive is never lost.
 """
 
@@ -56,6 +57,7 @@ class Isam2Estimator(Estimator):
 
     def initialize(self, t0_s: float, initial: InitialState) -> None:
         self._builder = GraphBuilder(self.cfg.graph, self.T_body_imu)
+        self._factorization = self.cfg.isam2.factorization
         graph, values, state = self._builder.initial(t0_s, initial)
         self._imu = ImuBuffer(self._builder.params, t0_s, self.cfg.graph.imu.max_gap_s)
         self._smoother = self._new_smoother()
@@ -119,12 +121,13 @@ class Isam2Estimator(Estimator):
 
     # ------------------------------------------------------------------ internals
 
-    def _new_smoother(self) -> gtsam.IncrementalFixedLagSmoother:
+    def _new_smoother(self, factorization: str | None = None) -> gtsam.IncrementalFixedLagSmoother:
         c = self.cfg.isam2
+        self._factorization = factorization or getattr(self, "_factorization", c.factorization)
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(c.relinearize_threshold)
         params.relinearizeSkip = c.relinearize_skip
-        params.setFactorization(c.factorization)
+        params.setFactorization(self._factorization)
         params.findUnusedFactorSlots = True  # reuse the slots of marginalised factors: the graph stays small
         lag = c.lag_s if c.lag_s > 0 else _INFINITE_LAG_S
         return gtsam.IncrementalFixedLagSmoother(lag, params)
@@ -196,8 +199,12 @@ class Isam2Estimator(Estimator):
                 self._frozen[j] = self._causal[j]
         self._window.clear()
         self._window.append(self._k)
-        for with_measurement in (True, False):
-            self._smoother = self._new_smoother()
+        # same settings; then QR (kept for the rest of the drive: it tolerates worse conditioning); then QR
+        # without the epoch's measurement
+        for with_measurement, factorization in ((True, None), (True, "QR"), (False, "QR")):
+            if factorization is not None and factorization != self._factorization:
+                log.warning("iSAM2: switching to QR factorization from t=%.3f s", t_s)
+            self._smoother = self._new_smoother(factorization)
             graph, values = self._seed_factors()
             graph.push_back(self._builder.epoch(k, pim, measurement if with_measurement else None, predicted))
             insert_state(values, k, predicted)

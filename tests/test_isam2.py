@@ -182,3 +182,18 @@ def test_isam2_on_real_kitti_gps_logs():
     m = evaluate_trajectory(final, gt, t_eval_s=held_out)
     assert m.n_epochs == len(held_out)
     assert m.ape_rmse_m < 1.5
+
+
+def test_genuine_indeterminant_system_is_survived(caplog):
+    # Cholesky trips gtsam 4.3's conditioning check on the first update of this drive (the bias random walk of a
+    # KITTI-grade gyroscope over 0.1 s against loose directions): a real IndeterminantLinearSystem
+    case = sim_case()
+    cfg = Isam2EstimatorConfig(
+        graph=graph_config_for(case.noise), isam2=Isam2Config(lag_s=3.0, factorization="CHOLESKY")
+    )
+    with caplog.at_level(logging.WARNING, logger="factors.isam2"):
+        est, causal, _ = run_isam2(case, cfg)
+    assert est.fallbacks and "Indetermin" in est.fallbacks[0][1]
+    assert "switching to QR" in caplog.text
+    assert len(causal) == len(case.measurements) + 1
+    assert evaluate_trajectory(causal, case.ground_truth).ape_mean_m < 0.3
