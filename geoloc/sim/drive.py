@@ -226,9 +226,14 @@ def _depth_png(depth_m: np.ndarray) -> bytes:
 
 
 def _frame_files(paths: Kitti360Paths, rig: Rig, index: int) -> list[Path]:
+    """The scan, then the image of each camera of frame ``index``."""
     files = [paths.velodyne_dir / "data" / f"{index:010d}.bin"]
     files += [paths.image_data_dir(c.name) / f"{index:010d}.png" for c in rig.cameras]
     return files
+
+
+def _depth_path(out_dir: Path, sequence: str, camera: str, index: int) -> Path:
+    return out_dir / "data_2d_depth" / sequence / _KITTI_FOLDER[camera] / f"{index:010d}.png"
 
 
 def _check_resume(out_dir: Path, cfg_yaml: str) -> bool:
@@ -287,7 +292,10 @@ def simulate_drive(out_dir: str | Path, cfg: SimulationConfig, progress: bool = 
         for k in bar:
             t_k = float(t0 + t_rel_s[k])
             files = _frame_files(paths, rig, k)
-            if resuming and all(f.is_file() for f in files):
+            done = files + (
+                [_depth_path(out_dir, cfg.sequence, c.name, k) for c in rig.cameras] if cfg.write_depth else []
+            )
+            if resuming and all(f.is_file() for f in done):
                 # done earlier: rewrite the same bytes through the writer, which records the timestamps
                 images = {c.name: read_image(f) for c, f in zip(rig.cameras, files[1:], strict=True)}
                 writer.write_frame(k, t_k, images, read_velodyne_bin(files[0], t_k))
@@ -296,8 +304,7 @@ def simulate_drive(out_dir: str | Path, cfg: SimulationConfig, progress: bool = 
             frame = _render(sim, motion, T_world_body[k], float(t_rel_s[k]), response, _rng(cfg.seed, _RNG_FRAME, k))
             if cfg.write_depth:
                 for name, render in frame.cameras.items():
-                    depth_dir = out_dir / "data_2d_depth" / cfg.sequence / _KITTI_FOLDER[name]
-                    write_bytes_atomic(depth_dir / f"{k:010d}.png", _depth_png(render.depth_m))
+                    write_bytes_atomic(_depth_path(out_dir, cfg.sequence, name, k), _depth_png(render.depth_m))
             scan = LidarScan(frame.scan.points_lidar, frame.scan.intensity, t_k)
             writer.write_frame(k, t_k, {n: r.rgb for n, r in frame.cameras.items()}, scan)
         # OXTS and poses at the frame rate, the IMU at its own rate: one IMU model for both
@@ -308,7 +315,8 @@ def simulate_drive(out_dir: str | Path, cfg: SimulationConfig, progress: bool = 
         writer.write_imu_csv(type(imu)(imu.t_s + t0, imu.accel_mps2, imu.gyro_radps))
 
     aerial_dir = out_dir / "aerial"
-    if cfg.aerial.enabled:
+    # layout.json is written after the last tile: a resumed run keeps finished tiles
+    if cfg.aerial.enabled and not (resuming and (aerial_dir / "layout.json").is_file()):
         a = cfg.aerial
         bounds = _route_bounds_m(gt, a.margin_m)
         aerial_world = World.from_town(town, epoch="aerial", seed=cfg.seed)
@@ -324,6 +332,8 @@ def simulate_drive(out_dir: str | Path, cfg: SimulationConfig, progress: bool = 
         path = gt.position_world_m[:, :2]
         preview = compose_preview(tiles, LocalFrame(town.anchor), path, T_world_body[k], images, scan)
         ok, png = cv2.imencode(".png", cv2.cvtColor(preview, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 6])
+        if not ok:
+            raise ValueError(f"{out_dir / 'preview.png'}: PNG encoding failed")
         write_bytes_atomic(out_dir / "preview.png", png.tobytes())
     return SimulationResult(out_dir, cfg.sequence, len(t_rel_s), rendered, tuple(skipped), route.length_m, town, motion)
 
