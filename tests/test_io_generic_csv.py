@@ -278,7 +278,9 @@ def test_open_drive_kitti360_dispatch(tmp_path, monkeypatch):
     (tmp_path / "calibration").mkdir()
     (tmp_path / "data_poses" / seq).mkdir(parents=True)
     calls = []
-    monkeypatch.setattr(kitti360, "read_kitti360_drive", lambda root, s: calls.append((root, s)) or Drive(name=s))
+    monkeypatch.setattr(
+        kitti360, "read_kitti360_drive", lambda root, s, *a, **k: calls.append((root, s)) or Drive(name=s)
+    )
     assert open_drive(tmp_path).name == seq  # the only sequence
     (tmp_path / "data_poses" / "2013_05_28_drive_0007_sync").mkdir()
     with pytest.raises(ValueError, match="2 sequences"):
@@ -290,7 +292,7 @@ def test_open_drive_kitti360_dispatch(tmp_path, monkeypatch):
 def test_open_drive_kitti_raw_dispatch(tmp_path, monkeypatch):
     kitti_raw = pytest.importorskip("geoloc.io.kitti_raw")
     calls = []
-    monkeypatch.setattr(kitti_raw, "read_kitti_raw_drive", lambda d: calls.append(d) or Drive(name=d.name))
+    monkeypatch.setattr(kitti_raw, "read_kitti_raw_drive", lambda d, **k: calls.append(d) or Drive(name=d.name))
     for name in ("2011_09_26_drive_0001_sync", "2011_10_03_drive_0027_extract"):
         (tmp_path / name / "oxts").mkdir(parents=True)
         assert open_drive(tmp_path / name).name == name

@@ -115,6 +115,10 @@ def test_imu_csv_is_preferred(tmp_path):
     got = read_kitti360_drive(root, SEQ).imu
     np.testing.assert_array_equal(got.t_s, t)
     np.testing.assert_array_equal(got.accel_mps2, imu.accel_mps2)
+    from_oxts = read_kitti360_drive(root, SEQ, imu_source="oxts").imu  # one sample per OXTS record
+    np.testing.assert_allclose(from_oxts.t_s, kf.motion(3).t_s)
+    with pytest.raises(ValueError, match="imu_source must be one of"):
+        read_kitti360_drive(root, SEQ, imu_source="gps")
 
 
 @pytest.mark.slow

@@ -363,7 +363,13 @@ def read_kitti360_poses(root: Path, sequence: str, anchor: GeoAnchor) -> Kitti36
 # ---------------------------------------------------------------- drive
 
 
-def read_kitti360_drive(root: Path, sequence: str, ground_truth: Literal["oxts", "poses"] = "oxts") -> Drive:
+def read_kitti360_drive(
+    root: Path,
+    sequence: str,
+    ground_truth: Literal["oxts", "poses"] = "oxts",
+    imu_source: Literal["auto", "imu_csv", "oxts"] = "auto",
+    oxts_imu_axes: Literal["body", "level"] = "body",
+) -> Drive:
     """Opens a KITTI-360 sequence (e.g. ``2013_05_28_drive_0000_sync``) under ``root``.
 
     Sensor folders (image_0i, velodyne_points) that are absent are left out of the drive, but at least one must
@@ -373,14 +379,25 @@ def read_kitti360_drive(root: Path, sequence: str, ground_truth: Literal["oxts",
         root: the KITTI-360 root (holds calibration/, data_2d_raw/, ...).
         sequence: the sequence folder name.
         ground_truth: ``"oxts"`` (every OXTS record) or ``"poses"`` (poses.txt, at the times of its frames).
+        imu_source: ``"imu_csv"`` (``data_poses_oxts/data_poses/<seq>/imu.csv``, required), ``"oxts"`` (from the
+            OXTS records) or ``"auto"`` (imu.csv when present, else OXTS).
+        oxts_imu_axes: the OXTS vectors an IMU from OXTS uses, ``"body"`` or ``"level"``
+            (:func:`geoloc.io.oxts.imu_from_oxts`).
 
     Returns:
-        Drive: frames (time of the lidar, else of the first camera), IMU (imu.csv if present, else from OXTS),
-        the rig, ground truth, anchor.
+        Drive: frames (time of the lidar, else of the first camera), IMU (by ``imu_source``), the rig, ground
+        truth, anchor.
 
     Raises:
         FileNotFoundError, KittiFormatError, ValueError: see docs/formats/kitti.md.
     """
+    for name, value, allowed in (
+        ("ground_truth", ground_truth, ("oxts", "poses")),
+        ("imu_source", imu_source, ("auto", "imu_csv", "oxts")),
+        ("oxts_imu_axes", oxts_imu_axes, ("body", "level")),
+    ):
+        if value not in allowed:
+            raise ValueError(f"read_kitti360_drive: {name} must be one of {allowed}, got {value!r}")
     paths = Kitti360Paths(Path(root), sequence)
     require_dir(paths.root, "KITTI-360 root")
     seq_dirs = [paths.root / d / sequence for d in ("data_2d_raw", "data_3d_raw")] + [paths.oxts_seq_dir]
@@ -412,14 +429,15 @@ def read_kitti360_drive(root: Path, sequence: str, ground_truth: Literal["oxts",
 
     if ground_truth == "oxts":
         gt = PoseSeries(oxts.t_s, oxts_to_poses(oxts.records, LocalFrame(anchor)))
-    elif ground_truth == "poses":
+    else:
         poses = read_kitti360_poses(paths.root, sequence, anchor)
         t_of = {f.index: f.t_s for f in frames}
         keep = np.array([int(i) in t_of for i in poses.frame_index], dtype=bool)
         gt = PoseSeries(np.array([t_of[int(i)] for i in poses.frame_index[keep]]), poses.T_world_body[keep])
+    if imu_source == "imu_csv" or (imu_source == "auto" and paths.imu_csv.is_file()):
+        imu = read_imu_csv(require_file(paths.imu_csv, "IMU samples (imu_source='imu_csv')"))
     else:
-        raise ValueError(f"read_kitti360_drive: ground_truth must be 'oxts' or 'poses', got {ground_truth!r}")
-    imu = read_imu_csv(paths.imu_csv) if paths.imu_csv.is_file() else imu_from_oxts(oxts.t_s, oxts.records)
+        imu = imu_from_oxts(oxts.t_s, oxts.records, axes=oxts_imu_axes)
     return Drive(
         name=sequence,
         frames=frames,

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -90,12 +91,17 @@ def read_kitti_raw_calibration(date_dir: Path, rectified: bool = True) -> Rig:
     return Rig(cameras=tuple(cameras), T_body_lidar=inv_T(T_velo_imu), T_body_imu=np.eye(4))
 
 
-def read_kitti_raw_drive(drive_dir: Path) -> Drive:
+def read_kitti_raw_drive(drive_dir: Path, oxts_imu_axes: Literal["body", "level"] = "body") -> Drive:
     """Opens a KITTI raw drive folder (``<root>/<date>/<date>_drive_<nnnn>_sync`` or ``_extract``).
 
     The calibration is read from the parent ``<date>/`` folder. Sensor folders (image_0i, velodyne_points) that
     are absent are left out of the drive; ``oxts/`` is required (anchor, ground truth and IMU). No image or
     scan is read: frames load them lazily.
+
+    Args:
+        drive_dir: the drive folder.
+        oxts_imu_axes: which OXTS vectors become the IMU samples: ``"body"`` (``ax ay az`` / ``wx wy wz``) or
+            ``"level"`` (``af al au`` / ``wf wl wu``); see :func:`geoloc.io.oxts.imu_from_oxts`.
 
     Returns:
         Drive with frames (one per timestamp index; time of the lidar, else of the first camera), IMU from
@@ -105,6 +111,8 @@ def read_kitti_raw_drive(drive_dir: Path) -> Drive:
         FileNotFoundError, KittiFormatError, ValueError: see docs/formats/kitti.md (missing-frame policy).
     """
     drive_dir = Path(drive_dir)
+    if oxts_imu_axes not in ("body", "level"):
+        raise ValueError(f"read_kitti_raw_drive: oxts_imu_axes must be 'body' or 'level', got {oxts_imu_axes!r}")
     require_dir(drive_dir, "KITTI raw drive <date>_drive_<nnnn>_sync or _extract")
     extract = drive_dir.name.endswith("_extract")
     rig = read_kitti_raw_calibration(drive_dir.parent, rectified=not extract)
@@ -131,7 +139,7 @@ def read_kitti_raw_drive(drive_dir: Path) -> Drive:
     return Drive(
         name=drive_dir.name,
         frames=frames,
-        imu=imu_from_oxts(oxts.t_s, oxts.records),
+        imu=imu_from_oxts(oxts.t_s, oxts.records, axes=oxts_imu_axes),
         rig=rig,
         ground_truth=PoseSeries(oxts.t_s, T_world_body),
         anchor=anchor,
