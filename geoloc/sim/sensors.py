@@ -274,7 +274,7 @@ class SensorSimulator:
             origins = np.repeat(T_wl[:, :3, 3], nb, axis=0)
         else:
             T_wl = T_world_body @ T_body_lidar
-            dirs_world = self._lidar_dirs @ T_wl[:3, :3].T
+            dirs_world = _rotate(T_wl[:3, :3], self._lidar_dirs)
             origins = np.broadcast_to(T_wl[:3, 3], dirs_world.shape)
         hits = self.world.raycast(origins, dirs_world, cfg.max_range_m, t_s=t_s)
         rng_m = np.asarray(hits.range_m, np.float64)
@@ -317,7 +317,7 @@ class SensorSimulator:
         intr = cr.camera.intrinsics
         h, w = intr.height_px, intr.width_px
         T_wc = T_world_body @ cr.camera.T_body_cam
-        dirs = cr.rays_cam @ T_wc[:3, :3].T
+        dirs = _rotate(T_wc[:3, :3], cr.rays_cam)
         origins = np.broadcast_to(T_wc[:3, 3], dirs.shape)
         hits = self.world.raycast(origins, dirs, c.max_range_m, t_s=t_s)
         rng_m = np.asarray(hits.range_m, np.float64)
@@ -325,7 +325,7 @@ class SensorSimulator:
         sun = self.sun_dir_world
         lit = rng_m <= c.max_range_m
         if c.shadows:  # a ray towards the sun from every lit surface point
-            lit &= normal @ sun.astype(np.float32) > 0.0
+            lit &= np.einsum("ij,j->i", normal, sun.astype(np.float32)) > 0.0
             idx = np.flatnonzero(lit)
             p = hits.point_world_m[idx] + 0.05 * normal[idx]
             sh = self.world.raycast(p, np.broadcast_to(sun, p.shape), 150.0, t_s=t_s)
@@ -392,3 +392,13 @@ def _shade(dirs, ray_z, range_m, normal, albedo, lit, sun, params, gain, noise, 
             v = col[ch] * gain[ch] + noise_sigma * noise[i, ch]
             code = int(v * n_lut + 0.5)
             out_rgb[i, ch] = lut[min(max(code, 0), n_lut)]
+
+
+@njit(cache=True)
+def _rotate(R, v):
+    """``v @ R.T`` for (N, 3) vectors, without BLAS (whose threads fight numba's for 2 cores)."""
+    out = np.empty((len(v), 3))
+    for i in range(len(v)):
+        for r in range(3):
+            out[i, r] = R[r, 0] * v[i, 0] + R[r, 1] * v[i, 1] + R[r, 2] * v[i, 2]
+    return out
