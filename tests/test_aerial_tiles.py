@@ -54,6 +54,9 @@ def test_layout_round_trip(tmp_path):
         ({"zoom": "18"}, "zoom"),
         ({"zoom": 31}, "zoom"),
         ({"zoom": True}, "zoom"),
+        ({"zoom": float("nan")}, "zoom"),
+        ({"zoom": 18, "tile_size_px": float("inf")}, "tile_size_px"),
+        ({"zoom": 2, "bounds": {"x_min": float("nan"), "y_min": 0, "x_max": 1, "y_max": 1}}, "bounds"),
         ({"zoom": 18, "format": "gif"}, "format"),
         ({"zoom": 18, "tile_size_px": 300}, "tile_size_px"),
         ({"zoom": 18, "tile_size_px": 256.0}, "tile_size_px"),
@@ -170,6 +173,19 @@ def test_unreadable_tile_warns_and_counts_as_missing(tmp_path):
     assert not valid.any()
     c = src.crop(*(float(v) for v in _tile_centre_latlon(X, Y)), 0.0, 0.5, 64)  # a crop over it does not crash
     assert not c.valid.any()
+
+
+def test_unreadable_mask_warns_and_counts_as_missing(tmp_path):
+    layout = TileLayout(zoom=18, format="jpg")
+    write_layout(tmp_path, layout)
+    valid = np.zeros((256, 256), bool)
+    valid[:, :100] = True
+    write_tile(tmp_path, layout, X, Y, noise_tile(), valid)
+    mask = mask_path(tmp_path, layout, X, Y)
+    mask.write_bytes(b"broken")
+    with pytest.warns(TileWarning, match=rf"{mask}: unreadable tile mask"):
+        _, got = TileSource(tmp_path).read_tile(X, Y)
+    assert not got.any()
 
 
 def test_source_honours_third_party_alpha(tmp_path):

@@ -82,6 +82,41 @@ def test_bad_imu_file_names_line(tmp_path):
         read_gtsam_kitti_imu(path)
 
 
+def _edit_field(lines: list[str], row: int, col: int, value: str, sep: str) -> list[str]:
+    fields = lines[row].split(sep)
+    fields[col] = value
+    return [*lines[:row], sep.join(fields), *lines[row + 1 :]]
+
+
+@pytest.mark.parametrize(
+    ("name", "edit", "problem"),
+    [
+        (IMU_FILE, lambda ls: _edit_field(ls, 4, 3, "nan", " "), r"line 5: column accelY: 'nan' is not finite"),
+        (IMU_FILE, lambda ls: _edit_field(ls, 9, 6, "inf", " "), r"line 10: column omegaY: 'inf' is not finite"),
+        (IMU_FILE, lambda ls: [*ls[:3], ls[4], ls[3], *ls[5:]], r"line 5: Time goes backwards"),
+        (GPS_FILE, lambda ls: _edit_field(ls, 3, 2, "nan", ","), r"line 4: column Y: 'nan' is not finite"),
+        (GPS_FILE, lambda ls: [*ls[:3], ls[3] + ",7.0", *ls[4:]], r"line 4: 5 fields, expected 4"),
+        (GPS_FILE, lambda ls: [*ls[:3], ls[2], *ls[3:]], r"line 4: Time repeats"),
+    ],
+)
+def test_bad_logs_name_file_line_and_problem(tmp_path, name, edit, problem):
+    lines = gtsam_kitti_path(name).read_text().splitlines()[:20]
+    path = tmp_path / name
+    path.write_text("\n".join(edit(lines)) + "\n")
+    reader = read_gtsam_kitti_imu if name == IMU_FILE else read_gtsam_kitti_gps
+    with pytest.raises(ValueError, match=problem) as err:
+        reader(path)
+    assert str(path) in str(err.value)
+
+
+def test_missing_log_files(tmp_path):
+    for reader, name in ((read_gtsam_kitti_imu, IMU_FILE), (read_gtsam_kitti_gps, GPS_FILE)):
+        with pytest.raises(FileNotFoundError, match=rf"{tmp_path / name}: no such file"):
+            reader(tmp_path / name)
+    with pytest.raises(FileNotFoundError, match=r"KittiNoSuchLog\.txt: not found among gtsam's example data"):
+        gtsam_kitti_path("KittiNoSuchLog.txt")
+
+
 # ---------------------------------------------------------------- facts about the frames
 
 

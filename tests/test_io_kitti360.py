@@ -22,7 +22,7 @@ from geoloc.io.kitti360 import (
     read_mei_yaml,
 )
 from geoloc.io.kitti360_write import Kitti360Writer
-from geoloc.io.kitti_common import KittiFormatError
+from geoloc.io.kitti_common import KittiFormatError, format_kitti_timestamp
 from geoloc.io.oxts import OXTS_FIELD_NAMES
 from geoloc.types import Camera, ImuSamples, LidarScan, MeiIntrinsics, PinholeIntrinsics, Rig
 
@@ -139,8 +139,11 @@ def test_opening_10000_frames_reads_no_image_or_scan(tmp_path, monkeypatch):
     monkeypatch.setattr(cv2, "imread", watch(cv2.imread))
     drive = read_kitti360_drive(root, SEQ)
     assert len(drive.frames) == 10_000 and opened == []
-    assert drive.frames[9_999].load_scan().points_lidar.shape == (0, 3)  # the monitor sees a real read
-    assert opened == [str(drive.frames[9_999].scan_path)]
+    # the monitor sees real reads of both kinds (the placeholder image is empty, so it does not decode)
+    assert drive.frames[9_999].load_scan().points_lidar.shape == (0, 3)
+    with pytest.raises(ValueError, match="cannot decode image"):
+        drive.frames[9_998].load_image("cam_0")
+    assert opened == [str(drive.frames[9_999].scan_path), str(drive.frames[9_998].image_paths["cam_0"])]
 
 
 # ---------------------------------------------------------------- missing frames and bad input
@@ -256,6 +259,66 @@ def test_backwards_frame_timestamps(tmp_path):
     stamps.write_text("\n".join([lines[1], lines[0], lines[2]]) + "\n")
     with pytest.raises(KittiFormatError, match=rf"{stamps}:2: .* go backwards"):
         read_kitti360_drive(root, SEQ)
+
+
+def test_frame_times_backwards_across_sensors(tmp_path):
+    """Frame 1 has no lidar stamp; its camera stamp lies before frame 0's lidar time."""
+    root = kf.write_kitti360(tmp_path, n=3)
+    velo = root / "data_3d_raw" / SEQ / "velodyne_points" / "timestamps.txt"
+    lines = velo.read_text().splitlines()
+    velo.write_text("\n".join([lines[0], "", lines[2]]) + "\n")
+    cam = root / "data_2d_raw" / SEQ / "image_00" / "timestamps.txt"
+    cam_lines = cam.read_text().splitlines()
+    # increasing in its own file, but frame 1's camera time is before frame 0's lidar time
+    early = [format_kitti_timestamp(kf.T0_S - 1.0), format_kitti_timestamp(kf.T0_S - 0.5)]
+    cam.write_text("\n".join([*early, cam_lines[2]]) + "\n")
+    with pytest.raises(KittiFormatError, match=rf"frame 1: time .* is not after frame 0 .*{velo}"):
+        read_kitti360_drive(root, SEQ)
+
+
+def test_bad_oxts_record_and_imu_csv(tmp_path):
+    root = kf.write_kitti360(tmp_path, n=3)
+    rec = root / "data_poses_oxts" / "data_poses" / SEQ / "oxts" / "data" / "0000000002.txt"
+    good = rec.read_text()
+    rec.write_text(good.rsplit(" ", 2)[0] + "\n")
+    with pytest.raises(KittiFormatError, match=rf"{rec}:1: expected 30 OXTS fields, got 28"):
+        read_kitti360_drive(root, SEQ)
+    rec.write_text(good)
+    imu_csv = root / "data_poses_oxts" / "data_poses" / SEQ / "imu.csv"
+    imu_csv.write_text("t_s,ax_mps2,ay_mps2,az_mps2,wx_radps,wy_radps,wz_radps\n0,0,0,9.8,0,0,0\n1,0,0,nan,0,0,0\n")
+    with pytest.raises(ValueError, match=rf"{imu_csv}, line 3: column az_mps2: 'nan' is not finite"):
+        read_kitti360_drive(root, SEQ)
+
+
+def test_nan_in_poses_txt(tmp_path):
+    root = kf.write_kitti360(tmp_path, n=3)
+    poses = root / "data_poses" / SEQ / "poses.txt"
+    lines = poses.read_text().splitlines()
+    fields = lines[1].split()
+    fields[4] = "nan"
+    poses.write_text("\n".join([lines[0], " ".join(fields)]) + "\n")
+    with pytest.raises(KittiFormatError, match=rf"{poses}:2: value 5 is 'nan' \(NaN or infinite\)"):
+        read_kitti360_drive(root, SEQ, ground_truth="poses")
+
+
+def test_unreadable_images_and_scan(tmp_path):
+    root = kf.write_kitti360(tmp_path, n=2)
+    rect = root / "data_2d_raw" / SEQ / "image_00" / "data_rect" / "0000000001.png"
+    fisheye = root / "data_2d_raw" / SEQ / "image_03" / "data_rgb" / "0000000000.png"
+    scan = root / "data_3d_raw" / SEQ / "velodyne_points" / "data" / "0000000001.bin"
+    rect.write_bytes(b"\x89PNG truncated")
+    fisheye.write_bytes(b"")
+    scan.write_bytes(np.array([[1.0, 2.0, np.inf, 0.5]], "<f4").tobytes())
+    drive = read_kitti360_drive(root, SEQ)  # opening reads none of them
+    with pytest.raises(ValueError, match=rf"{rect}: cannot decode image"):
+        drive.frames[1].load_image("cam_0")
+    with pytest.raises(ValueError, match=rf"{fisheye}: cannot decode image"):
+        drive.frames[0].load_image("cam_3")
+    with pytest.raises(ValueError, match=rf"{scan}: point 0 has NaN or infinite values"):
+        drive.frames[1].load_scan()
+    scan.unlink()  # removed after opening: the error names the file
+    with pytest.raises(FileNotFoundError, match=rf"{scan}: file not found"):
+        drive.frames[1].load_scan()
 
 
 # ---------------------------------------------------------------- the writer

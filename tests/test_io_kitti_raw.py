@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from geoloc.geometry import inv_T, make_T, rpy_to_R, transform_points
-from geoloc.io.kitti_common import KittiFormatError, format_kitti_timestamp
+from geoloc.io.kitti_common import KittiFormatError, format_kitti_timestamp, read_velodyne_txt
 from geoloc.io.kitti_raw import read_kitti_raw_calibration, read_kitti_raw_drive
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -213,6 +213,18 @@ def test_unreadable_image_and_scan(tmp_path):
         drive.frames[1].load_image("cam_2")
     with pytest.raises(ValueError, match=rf"{scan}: 15 bytes is not a whole number"):
         drive.frames[1].load_scan()
+
+
+def test_bad_text_scan_of_an_extract_drive(tmp_path):
+    path = tmp_path / "0000000000.txt"
+    path.write_text("1.0 2.0 3.0 0.5\n4.0 5.0 0.5\n")
+    with pytest.raises(KittiFormatError, match=rf"{path}:2: expected 4 values .*, got 3"):
+        read_velodyne_txt(path, 0.0)
+    path.write_text("1.0 2.0 3.0 0.5\n4.0 nan 6.0 0.5\n")
+    with pytest.raises(KittiFormatError, match=rf"{path}:2: value 2 is 'nan'"):
+        read_velodyne_txt(path, 0.0)
+    path.write_text("1.0 2.0 3.0 0.5\n4.0 5.0 6.0 0.25\n")
+    np.testing.assert_array_equal(read_velodyne_txt(path, 0.0).intensity, np.float32([0.5, 0.25]))
 
 
 def test_open_drive_dispatches_to_the_kitti_raw_reader(tmp_path):

@@ -198,6 +198,18 @@ def test_bad_oxts_line(tmp_path, line, match):
     assert f"{path}:1" in str(e.value)
 
 
+def test_oxts_file_with_two_records(tmp_path):
+    path = tmp_path / "0000000000.txt"
+    path.write_text(GOOD_LINE + "\n\n" + GOOD_LINE + "\n")
+    with pytest.raises(KittiFormatError, match=rf"{path}: expected one OXTS line, got 2 non-empty lines"):
+        read_oxts_record(path)
+    path.write_text("\n" + GOOD_LINE + "\n")  # blank lines do not count; the error line is the record's
+    assert read_oxts_record(path).lat_deg == 49.0
+    path.write_text("\n" + GOOD_LINE.replace("49.0", "nan", 1) + "\n")
+    with pytest.raises(KittiFormatError, match=rf"{path}:2: field 1 \(lat_deg\)"):
+        read_oxts_record(path)
+
+
 def test_oxts_dir_missing_record_warns_and_skips(tmp_path):
     t = [format_kitti_timestamp(1.0e9 + 0.1 * i) for i in range(3)]
     (tmp_path / "data").mkdir()

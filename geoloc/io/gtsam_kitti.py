@@ -152,7 +152,7 @@ def gtsam_kitti_path(name: str) -> Path:
         raise FileNotFoundError(f"{name}: the gtsam package, which ships this file, is not installed ({e})") from None
     try:
         return Path(gtsam.findExampleDataFile(name))
-    except (RuntimeError, ValueError) as e:
+    except (OSError, RuntimeError, ValueError) as e:  # gtsam 4.3 raises FileNotFoundError, older ones RuntimeError
         raise FileNotFoundError(f"{name}: not found among gtsam's example data ({e})") from None
 
 
