@@ -53,11 +53,12 @@ def bench_render(style: str, n_frames: int, seed: int) -> dict:
     poses = motion.T_world_body[idx]
     times = motion.t_s[idx]
     _render(sim, motion, poses[0], float(times[0]), response, rng)  # warm-up: numba compilation
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     n_points = 0
     for T, t in zip(poses[1:], times[1:], strict=True):
         n_points += len(_render(sim, motion, T, float(t), response, rng).scan.points_lidar)
     frame_s = (time.perf_counter() - t0) / n_frames
+    cpu_s = (time.process_time() - c0) / n_frames
     per_sensor = {}
     for cam in rig.cameras:
         t0 = time.perf_counter()
@@ -73,6 +74,7 @@ def bench_render(style: str, n_frames: int, seed: int) -> dict:
         "frames": n_frames,
         "frame_s": frame_s,
         "frames_per_s": 1.0 / frame_s,
+        "cpu_s_per_frame": cpu_s,
         "lidar_points_per_frame": n_points / n_frames,
         "sensor_s": per_sensor,
     }
@@ -86,9 +88,9 @@ def bench_drive(duration_s: float, render_every: int, seed: int, keep: Path | No
     )
     with tempfile.TemporaryDirectory() as tmp:
         out = keep if keep is not None else Path(tmp) / "drive"
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = simulate_drive(out, cfg, progress=True)
-        wall_s = time.perf_counter() - t0
+        wall_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
         seq = cfg.sequence
         parts = {
             "images (data_2d_raw)": _dir_bytes(out / "data_2d_raw" / seq),
@@ -111,6 +113,7 @@ def bench_drive(duration_s: float, render_every: int, seed: int, keep: Path | No
         "rendered_frames": n_rendered,
         "route_length_m": result.route_length_m,
         "wall_s": wall_s,
+        "cpu_s": cpu_s,
         "bytes": parts,
         "bytes_total": sum(parts.values()),
         "bytes_per_rendered_frame": frame_bytes / n_rendered,
@@ -135,28 +138,36 @@ def main() -> None:
     import numba
 
     numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+    load_before = os.getloadavg()[0]  # other work on the machine slows the figures down
     render = [bench_render(s, args.frames, args.seed) for s in args.styles.split(",")]
     drive = None if args.no_drive else bench_drive(args.drive_s, args.render_every, args.seed, args.keep)
     report = {
         "benchmark": "bench_sim",
         "target_frames_per_s": 2.0,
         "threads": numba.get_num_threads(),
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "load_avg_1min": os.getloadavg()[0]},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "load_avg_1min_before": load_before,
+            "load_avg_1min_after": os.getloadavg()[0],
+        },  # fmt: skip
         "render": render,
         "drive": drive,
     }
     write_text_atomic(Path(args.out), json.dumps(report, indent=2) + "\n")
 
-    print(f"\nfull sensor frames (4 cameras + lidar), {report['threads']} threads, load {os.getloadavg()[0]:.1f}")
-    print(f"{'style':10s} {'frames/s':>9s} {'s/frame':>8s}  per sensor (s)")
+    print(f"\nfull sensor frames (4 cameras + lidar), {report['threads']} threads, 1-min load average "
+          f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after")  # fmt: skip
+    print(f"{'style':10s} {'frames/s':>9s} {'s/frame':>8s} {'cpu s':>6s}  per sensor (s)")
     for r in render:
         sensors = "  ".join(f"{k} {v:.3f}" for k, v in r["sensor_s"].items())
-        print(f"{r['style']:10s} {r['frames_per_s']:9.2f} {r['frame_s']:8.3f}  {sensors}")
+        print(f"{r['style']:10s} {r['frames_per_s']:9.2f} {r['frame_s']:8.3f} {r['cpu_s_per_frame']:6.3f}  {sensors}")
     if drive:
         every = drive["render_every"]
         ext = f" (frames extrapolated from every {every}-th)" if drive["full_rate_is_extrapolated"] else ""
         print(f"\ndrive of {drive['duration_s']:.0f} s ({drive['frames']} frames, {drive['rendered_frames']} rendered, "
-              f"route {drive['route_length_m']:.0f} m): {drive['wall_s']:.0f} s wall")  # fmt: skip
+              f"route {drive['route_length_m']:.0f} m): {drive['wall_s']:.0f} s wall, "
+              f"{drive['cpu_s']:.0f} s CPU")  # fmt: skip
         for k, v in drive["bytes"].items():
             print(f"  {k:42s} {v / 1e6:10.1f} MB")
         print(f"  {'total as written':42s} {drive['bytes_total'] / 1e6:10.1f} MB")

@@ -27,7 +27,10 @@ def register(subparsers) -> None:
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument(
-        "overrides", nargs="*", metavar="key=value", help="config overrides, e.g. render_every=5 rig.kind=ring"
+        "overrides",
+        nargs="*",
+        metavar="key=value",
+        help="config overrides, e.g. render_every=5 sensors.lidar.n_azimuth=2048",
     )
     parser.set_defaults(func=_run)
 

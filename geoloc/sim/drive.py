@@ -152,7 +152,8 @@ def load_simulation_config(
     try:
         cfg.validate()
     except ValueError as e:
-        raise ValueError(f"{path or 'overrides'}: {e}") from e
+        where = f"{path} with overrides {list(overrides)}" if overrides else f"{path}"
+        raise ValueError(f"{where}: {e}") from e
     return cfg
 
 
