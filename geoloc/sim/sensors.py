@@ -9,7 +9,9 @@
   camera response: white balance per drive, exposure varying smoothly over time, gamma, sensor noise. Each render
   also gives a depth image (distance along the camera's z axis; 0 where there is no surface).
 
-Rays are cast by ``world.raycast`` (geoloc.sim.world); nothing here knows how the world is built.
+Rays are cast by ``world.raycast`` (geoloc.sim.world); nothing here knows how the world is built. The per-pixel
+shading is one numba kernel, and rays are rotated without BLAS: OpenBLAS's threads and numba's would otherwise
+fight over the 2 cores (a 5x slow-down of whole frames was measured).
 """
 
 from __future__ import annotations
