@@ -9,6 +9,7 @@ import numpy as np
 
 from geoloc.io.gtsam_kitti import DEFAULT_GPS_SIGMA_M, convert_gtsam_kitti
 from geoloc.types import Drive
+from runners._argtypes import positive_float, positive_int
 
 
 def register(subparsers) -> None:
@@ -29,11 +30,11 @@ def register(subparsers) -> None:
     )
     gk.add_argument("--out", required=True, metavar="DIR", help="drive folder to write (created if needed)")
     gk.add_argument(
-        "--every-n", type=_positive_int, default=1, metavar="N", help="keep every N-th GPS epoch (default 1)"
+        "--every-n", type=positive_int, default=1, metavar="N", help="keep every N-th GPS epoch (default 1)"
     )
     gk.add_argument(
         "--gps-sigma-m",
-        type=_positive_float,
+        type=positive_float,
         default=DEFAULT_GPS_SIGMA_M,
         metavar="S",
         help=f"GPS position sigma per axis, metres (default sqrt(0.07) = {DEFAULT_GPS_SIGMA_M:.3f}, GTSAM's example)",
@@ -44,20 +45,6 @@ def register(subparsers) -> None:
 def _no_format(parser: argparse.ArgumentParser) -> int:
     parser.print_help()
     return 2
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text}: must be an integer >= 1")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    value = float(text)
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"{text}: must be a positive finite number")
-    return value
 
 
 def _run_gtsam_kitti(args: argparse.Namespace) -> int:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 from pathlib import Path
 
 import cv2
@@ -12,6 +11,7 @@ import cv2
 from geoloc.aerial import TileSource, import_georeferenced_image, native_zoom
 from geoloc.io.atomic import write_bytes_atomic
 from geoloc.io.images import read_image
+from runners._argtypes import finite_float, positive_float, positive_int
 
 log = logging.getLogger("geoloc.tiles")
 
@@ -46,42 +46,21 @@ def register(subparsers) -> None:
     )
     crop.add_argument("tiles", type=Path, metavar="DIR", help="tile folder")
     _add_pose_args(crop)
-    crop.add_argument("--size-px", type=_positive_int, default=512, help="crop width and height (default 512)")
+    crop.add_argument("--size-px", type=positive_int, default=512, help="crop width and height (default 512)")
     crop.add_argument("--out", type=Path, required=True, metavar="PNG", help="image to write")
     crop.set_defaults(func=_run_crop)
 
 
 def _add_pose_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--lat", type=_finite, required=True, help="latitude of the centre, degrees")
-    parser.add_argument("--lon", type=_finite, required=True, help="longitude of the centre, degrees")
-    parser.add_argument("--bearing-deg", type=_finite, default=0.0, help="bearing of up, clockwise from north")
-    parser.add_argument("--mpp", type=_positive_float, default=0.5, help="metres per pixel (default 0.5)")
+    parser.add_argument("--lat", type=finite_float, required=True, help="latitude of the centre, degrees")
+    parser.add_argument("--lon", type=finite_float, required=True, help="longitude of the centre, degrees")
+    parser.add_argument("--bearing-deg", type=finite_float, default=0.0, help="bearing of up, clockwise from north")
+    parser.add_argument("--mpp", type=positive_float, default=0.5, help="metres per pixel (default 0.5)")
 
 
 def _print_help(parser: argparse.ArgumentParser) -> int:
     parser.print_help()
     return 2
-
-
-def _finite(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{text}: must be finite")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    value = _finite(text)
-    if value <= 0.0:
-        raise argparse.ArgumentTypeError(f"{text}: must be > 0")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text}: must be an integer >= 1")
-    return value
 
 
 def _run_import(args: argparse.Namespace) -> int:

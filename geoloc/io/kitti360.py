@@ -30,7 +30,6 @@ Frames (docs/formats/kitti.md; conventions of kitti360Scripts):
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -45,6 +44,7 @@ from geoloc.io.kitti_common import (
     SensorStream,
     assemble_frames,
     list_frame_files,
+    parse_finite,
     read_kitti_calib,
     read_kitti_table,
     read_kitti_timestamps,
@@ -190,13 +190,7 @@ def read_mei_yaml(path: Path) -> MeiIntrinsics:
         if key not in values:
             raise KittiFormatError(f"{path}: missing {key}")
         line_no, text = values[key]
-        try:
-            v = float(text)
-        except ValueError:
-            raise KittiFormatError(f"{path}:{line_no}: {key} is {text!r}, not a number") from None
-        if not math.isfinite(v):
-            raise KittiFormatError(f"{path}:{line_no}: {key} is {text!r} (NaN or infinite)")
-        return v
+        return parse_finite(text, f"{path}:{line_no}: {key}")
 
     p = {name: number(f"{sec}.{name}") for sec, names in _MEI_KEYS for name in names}
     w, h = number("image_width"), number("image_height")

@@ -32,6 +32,7 @@ from geoloc.types import Frame, LidarScan
 
 __all__ = [
     "KittiFormatError",
+    "parse_finite",
     "require_dir",
     "require_file",
     "parse_kitti_timestamp",
@@ -150,24 +151,27 @@ def read_kitti_timestamps(path: Path) -> np.ndarray:
 # ---------------------------------------------------------------- calibration and numeric files
 
 
+def parse_finite(token: str, where: str) -> float:
+    """One finite number of a KITTI text file.
+
+    Args:
+        token: the text of the number.
+        where: ``file:line: what`` (e.g. ``poses.txt:3: value 2``), the start of the error message.
+
+    Raises:
+        KittiFormatError: ``<where> is '<token>', not a number`` or ``<where> is '<token>' (NaN or infinite)``.
+    """
+    try:
+        value = float(token)
+    except ValueError:
+        raise KittiFormatError(f"{where} is {token!r}, not a number") from None
+    if not math.isfinite(value):
+        raise KittiFormatError(f"{where} is {token!r} (NaN or infinite)")
+    return value
+
+
 def _floats(tokens: Sequence[str], where: str) -> np.ndarray:
-    try:
-        values = np.array([float(tok) for tok in tokens], dtype=np.float64)
-    except ValueError:
-        bad = next(tok for tok in tokens if not _is_float(tok))
-        raise KittiFormatError(f"{where}: {bad!r} is not a number") from None
-    if not np.all(np.isfinite(values)):
-        j = int(np.argmin(np.isfinite(values)))
-        raise KittiFormatError(f"{where}: value {j + 1} is {tokens[j]!r} (NaN or infinite)")
-    return values
-
-
-def _is_float(tok: str) -> bool:
-    try:
-        float(tok)
-    except ValueError:
-        return False
-    return True
+    return np.array([parse_finite(tok, f"{where}: value {j + 1}") for j, tok in enumerate(tokens)], np.float64)
 
 
 @dataclass(frozen=True)

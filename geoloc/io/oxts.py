@@ -39,6 +39,7 @@ from geoloc.geometry import R_to_rpy, make_T, rot_x, rot_y, rot_z, rpy_to_R
 from geoloc.io.kitti_common import (
     KittiFormatError,
     list_frame_files,
+    parse_finite,
     read_kitti_timestamps,
     require_dir,
     require_file,
@@ -124,12 +125,7 @@ def parse_oxts_line(text: str, where: str) -> OxtsRecord:
         raise KittiFormatError(f"{where}: expected {len(_FIELDS)} OXTS fields, got {len(tokens)}")
     values: list[float | int] = []
     for i, (tok, f) in enumerate(zip(tokens, _FIELDS, strict=True)):
-        try:
-            v = float(tok)
-        except ValueError:
-            raise KittiFormatError(f"{where}: field {i + 1} ({f.name}) is {tok!r}, not a number") from None
-        if not math.isfinite(v):
-            raise KittiFormatError(f"{where}: field {i + 1} ({f.name}) is {tok!r} (NaN or infinite)")
+        v = parse_finite(tok, f"{where}: field {i + 1} ({f.name})")
         if i >= _N_FLOAT:
             if v != int(v):
                 raise KittiFormatError(f"{where}: field {i + 1} ({f.name}) is {tok!r}, not an integer")
