@@ -19,6 +19,7 @@ from geoloc.aerial import (
     write_layout,
     write_tile,
 )
+from geoloc.aerial import tiles as tiles_module
 from geoloc.aerial.tiles import LAYOUT_FILENAME, mask_path
 from geoloc.geo import latlon_to_global_px, latlon_to_tile
 
@@ -155,6 +156,26 @@ def test_source_reads_tiles_and_missing_tiles_are_invalid(tmp_path):
     assert half.shape == (128, 128, 4)
     expect = rgb.astype(np.float64).reshape(128, 2, 128, 2, 3).mean(axis=(1, 3))
     assert np.abs(half[..., :3] - expect).max() <= 0.5 + 1e-9
+
+
+def test_cache_evicts_the_least_recently_used_tile(tmp_path, monkeypatch):
+    write_layout(tmp_path, LAYOUT)
+    for i in range(3):
+        write_tile(tmp_path, LAYOUT, X + i, Y, noise_tile(i))
+    reads = []
+    original = tiles_module.read_tile_rgba
+    monkeypatch.setattr(tiles_module, "read_tile_rgba", lambda *a: reads.append(a[2]) or original(*a))
+    src = TileSource(tmp_path, cache_tiles=2)
+    for i in (0, 1, 0, 2):  # the hit on tile 0 makes tile 1 the least recently used: tile 2 evicts it
+        src.read_tile(X + i, Y)
+    assert reads == [X, X + 1, X + 2]
+    src.read_tile(X, Y)
+    assert reads == [X, X + 1, X + 2]  # still cached (a FIFO cache would have evicted it)
+    src.read_tile(X + 1, Y)
+    assert reads == [X, X + 1, X + 2, X + 1]
+    assert src.cache_info() == (2, 4, 2, 2)  # hits, misses, maxsize, currsize
+    src.clear_cache()
+    assert src.cache_info() == (0, 0, 2, 0)
 
 
 def test_unreadable_tile_warns_and_counts_as_missing(tmp_path):

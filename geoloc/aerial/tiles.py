@@ -92,9 +92,11 @@ class TileBounds:
             raise ValueError(f"TileBounds: empty range x {self.x_min}..{self.x_max}, y {self.y_min}..{self.y_max}")
 
     def contains(self, x: int, y: int) -> bool:
+        """Whether tile (x, y) is inside the rectangle."""
         return self.x_min <= x <= self.x_max and self.y_min <= y <= self.y_max
 
     def union(self, other: TileBounds | None) -> TileBounds:
+        """The smallest rectangle holding both (``self`` when ``other`` is None)."""
         if other is None:
             return self
         return TileBounds(
@@ -154,6 +156,7 @@ class TileLayout:
         return float(meters_per_pixel(lat_deg, self.zoom, self.tile_size_px))
 
     def to_json_dict(self) -> dict[str, Any]:
+        """The fields as written to ``layout.json`` (``bounds`` left out when None)."""
         d = asdict(self)
         if self.bounds is None:
             del d["bounds"]
@@ -442,10 +445,12 @@ class TileSource:
         return rgba[..., :3], rgba[..., 3] == _VALID
 
     def cache_info(self) -> CacheInfo:
+        """Hits, misses, capacity and size of the decoded-tile cache."""
         with self._lock:
             return CacheInfo(self._hits, self._misses, self._cache_tiles, len(self._cache))
 
     def clear_cache(self) -> None:
+        """Empties the cache and resets its counters (e.g. after the folder changed)."""
         with self._lock:
             self._cache.clear()
             self._hits = self._misses = 0
