@@ -16,6 +16,7 @@ Initial state: the ground truth's pose at the start (its first epoch inside the 
 
 from __future__ import annotations
 
+import argparse
 import logging
 import time
 from collections.abc import Mapping, Sequence
@@ -361,8 +362,25 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+class _IntermixedParser(argparse.ArgumentParser):
+    """Parses options and positionals in any order (``DRIVE --out OUT key=value``): argparse otherwise binds
+    the optional positional list to the first positional chunk and rejects overrides given after an option."""
+
+    _busy = False
+
+    def parse_known_args(self, args=None, namespace=None):
+        if self._busy:  # parse_known_intermixed_args calls back into parse_known_args
+            return super().parse_known_args(args, namespace)
+        self._busy = True
+        try:
+            return self.parse_known_intermixed_args(args, namespace)
+        finally:
+            self._busy = False
+
+
 def add_common_arguments(parser) -> None:
-    """DRIVE, --out and the ``key=value`` overrides of track, smooth and compare."""
+    """DRIVE, --out and the ``key=value`` overrides of track, smooth and compare (in any order)."""
+    parser.__class__ = _IntermixedParser
     parser.add_argument("drive", metavar="DRIVE", help="drive folder (generic CSV, KITTI-360 or KITTI raw)")
     parser.add_argument("--out", required=True, metavar="OUT", help="output folder (created if needed)")
     parser.add_argument("--sequence", default=None, help="KITTI-360 sequence (when DRIVE is a KITTI-360 root)")
@@ -371,8 +389,8 @@ def add_common_arguments(parser) -> None:
         "overrides",
         nargs="*",
         metavar="KEY=VALUE",
-        help="config overrides, right after DRIVE (or anywhere with --set); start.KEY (initial state, "
-        "runners._estimators.StartConfig) and metrics.KEY (geoloc.metrics.MetricsConfig) too",
+        help="config overrides; start.KEY (initial state, runners._estimators.StartConfig) and metrics.KEY "
+        "(geoloc.metrics.MetricsConfig) too",
     )
     parser.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", dest="set_overrides", help="a config override"
