@@ -91,10 +91,6 @@ class TileBounds:
         if self.x_max < self.x_min or self.y_max < self.y_min:
             raise ValueError(f"TileBounds: empty range x {self.x_min}..{self.x_max}, y {self.y_min}..{self.y_max}")
 
-    def contains(self, x: int, y: int) -> bool:
-        """Whether tile (x, y) is inside the rectangle."""
-        return self.x_min <= x <= self.x_max and self.y_min <= y <= self.y_max
-
     def union(self, other: TileBounds | None) -> TileBounds:
         """The smallest rectangle holding both (``self`` when ``other`` is None)."""
         if other is None:
