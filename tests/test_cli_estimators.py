@@ -66,7 +66,8 @@ def test_compare_writes_every_row(drive_dir, tmp_path, capsys):
 
 def test_track_and_smooth(drive_dir, tmp_path):
     out = tmp_path / "track"
-    assert main(["track", str(drive_dir), "isam2.lag_s=2", "--estimator", "isam2", "--out", str(out)]) == 0
+    # overrides may come after options too
+    assert main(["track", str(drive_dir), "--estimator", "isam2", "--out", str(out), "isam2.lag_s=2"]) == 0
     result = json.loads((out / "metrics.json").read_text())
     assert set(result["estimators"]) == {"isam2_online", "isam2_smoothed"}
     assert result["estimators"]["isam2_online"]["fallbacks"] == []
