@@ -41,7 +41,13 @@ def test_metadata_values_from_file():
     raw = _raw_rows(METADATA_FILE, None)[0]
     assert np.array_equal(meta.T_body_imu, np.eye(4)) and meta.imu_is_body  # BodyP = 0 0 0 0 0 0
     assert np.all(raw[:6] == 0)
-    got = (meta.accel_sigma, meta.gyro_sigma, meta.integration_sigma, meta.accel_bias_sigma, meta.gyro_bias_sigma)
+    got = (
+        meta.accel_sigma_mps2,
+        meta.gyro_sigma_radps,
+        meta.integration_sigma_m,
+        meta.accel_bias_sigma_mps2,
+        meta.gyro_bias_sigma_radps,
+    )
     assert got == tuple(raw[6:11])
     assert meta.average_dt_s == raw[11]
 
