@@ -168,19 +168,26 @@ def test_curb_is_a_vertical_step(simple_world):
 
 
 def test_grid_traversal_agrees_with_brute_force(town, drive_world):
-    """The DDA over 4 m cells finds the same nearest hits as testing every primitive (one cell for all)."""
+    """The DDA over 4 m cells, jumping over blocks the ray passes above and ground blocks without curbs, finds
+    the same nearest hits as testing every primitive (one cell for all) and walking every ground cell."""
     brute = World.from_town(town, "drive", 1, WorldConfig(margin_m=30.0, grid_cell_m=1000.0))
     assert brute._grid_meta[3] == brute._grid_meta[4] == 1
+    assert 0 < drive_world._raised.mean() < 0.5 and (drive_world._coarse_ztop == 0).any()
+    brute._raised[:] = 1  # no block jumps on the ground
     rng = np.random.default_rng(0)
     n = 3000
-    o = np.column_stack([rng.uniform(-180, 180, (n, 2)), rng.uniform(0.5, 30.0, n)])
+    o = np.column_stack([rng.uniform(-180, 180, (n, 2)), rng.uniform(0.05, 30.0, n)])
+    o[: n // 2, 2] = rng.uniform(0.05, 2.0, n // 2)  # sensors' heights and below the curb
     d = rng.normal(size=(n, 3))
     d[:, 2] *= 0.3
+    d[: n // 2, 2] *= 0.1  # nearly horizontal: long walks through the ground's height band
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     h = cast(drive_world, o, d, 150.0, t_s=2.0)
     ref = cast(brute, o, d, 150.0, t_s=2.0)
-    np.testing.assert_array_equal(h.range_m, ref.range_m)
+    np.testing.assert_allclose(h.range_m, ref.range_m, rtol=1e-12)
     np.testing.assert_array_equal(h.material, ref.material)
+    np.testing.assert_array_equal(h.normal_world, ref.normal_world)
+    np.testing.assert_allclose(h.albedo_rgb, ref.albedo_rgb, atol=1e-6)
     finite = np.isfinite(h.range_m)
     assert 0.3 < finite.mean() < 1.0
     np.testing.assert_allclose(np.linalg.norm(h.point_world_m[finite] - o[finite], axis=1), h.range_m[finite])

@@ -25,6 +25,8 @@ _FM = {"nsz", "arcp", "contract", "afn", "reassoc"}  # fastmath without nnan/nin
 KIND_POLY, KIND_CYL, KIND_ELL = 0, 1, 2
 # polytope plane kinds
 FACE_SIDE, FACE_TOP, FACE_BOTTOM, FACE_GLASS = 0, 1, 2, 3
+# coarse levels: object-grid cells per block side, ground-raster cells per block side
+BLOCK_OBJ, BLOCK_GROUND = 8, 16
 # per-primitive shading rules
 SHADE_PLAIN, SHADE_BUILDING, SHADE_CANOPY, SHADE_VEHICLE = 0, 1, 2, 3
 
@@ -174,7 +176,9 @@ def _hit_prim(p, ox, oy, oz, dx, dy, dz, kind, geo, planes, tmax):
 
 
 @njit(cache=True, fastmath=_FM)
-def _objects_nearest(ox, oy, oz, dx, dy, dz, tmax, grid_meta, cell_start, cell_items, cell_ztop, kind, geo, planes):
+def _objects_nearest(
+    ox, oy, oz, dx, dy, dz, tmax, grid_meta, cell_start, cell_items, cell_ztop, coarse_ztop, kind, geo, planes
+):
     """Nearest primitive along the ray within (0, tmax) by a 2-D DDA over the coarse grid.
 
     Returns (t, primitive, face).
@@ -248,7 +252,41 @@ def _objects_nearest(ox, oy, oz, dx, dy, dz, tmax, grid_meta, cell_start, cell_i
     mb1 = -1
     mb2 = -1
     mb3 = -1
+    bcs = cs * BLOCK_OBJ
+    nbx = coarse_ztop.shape[1]
+    cur_b = -1
     while True:
+        # coarse blocks of BLOCK_OBJ x BLOCK_OBJ cells: jump over a block that the ray passes above
+        b = (iy // BLOCK_OBJ) * nbx + ix // BLOCK_OBJ
+        if b != cur_b:
+            bx = ix // BLOCK_OBJ
+            by = iy // BLOCK_OBJ
+            tbx = FAR
+            if dx > 1e-12:
+                tbx = (gx0 + (bx + 1) * bcs - ox) / dx
+            elif dx < -1e-12:
+                tbx = (gx0 + bx * bcs - ox) / dx
+            tby = FAR
+            if dy > 1e-12:
+                tby = (gy0 + (by + 1) * bcs - oy) / dy
+            elif dy < -1e-12:
+                tby = (gy0 + by * bcs - oy) / dy
+            t_bx = min(tbx, tby, tb)
+            if min(oz + dz * t_in, oz + dz * t_bx) > coarse_ztop[by, bx]:
+                if t_bx >= tb:
+                    break
+                t_in = t_bx
+                tj = t_bx + 1e-7
+                ix = np.int64(math.floor((ox + tj * dx - gx0) / cs))
+                iy = np.int64(math.floor((oy + tj * dy - gy0) / cs))
+                if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
+                    break
+                if abs(dx) > 1e-12:
+                    tmx = (gx0 + (ix + (1 if dx > 0 else 0)) * cs - ox) / dx
+                if abs(dy) > 1e-12:
+                    tmy = (gy0 + (iy + (1 if dy > 0 else 0)) * cs - oy) / dy
+                continue
+            cur_b = b
         t_out = min(tmx, tmy, tb)
         c = iy * nx + ix
         s0 = cell_start[c]
@@ -289,7 +327,7 @@ def _objects_nearest(ox, oy, oz, dx, dy, dz, tmax, grid_meta, cell_start, cell_i
 
 
 @njit(cache=True, fastmath=_FM)
-def _ground_hit(ox, oy, oz, dx, dy, dz, tmax, gmeta, gcls, cls_height):
+def _ground_hit(ox, oy, oz, dx, dy, dz, tmax, gmeta, gcls, raised, cls_height):
     """First hit of the ground (heights per class, vertical faces between cells) within (0, tmax).
 
     Returns (t, cls, normal axis code): code 0 up, 1 -x face, 2 +x face, 3 -y face, 4 +y face.
@@ -342,12 +380,53 @@ def _ground_hit(ox, oy, oz, dx, dy, dz, tmax, gmeta, gcls, cls_height):
     t_in = ta
     code = 0
     first = True
+    bres = res * BLOCK_GROUND
     while True:
         if ix < 0 or iy < 0 or ix >= w or iy >= h:
             # outside the raster the ground is flat grass at z = 0
             if t_zero <= tmax:
                 return t_zero, 0, 0
             return FAR, 0, 0
+        bx = ix // BLOCK_GROUND
+        by = iy // BLOCK_GROUND
+        if raised[by, bx] == 0:
+            # a block without raised cells: the ray meets it only at z = 0; else jump to the block's exit
+            tbx = FAR
+            cx = 0
+            if dx > 1e-12:
+                tbx = (x0 + (bx + 1) * bres - ox) / dx
+                cx = 1
+            elif dx < -1e-12:
+                tbx = (x0 + bx * bres - ox) / dx
+                cx = 2
+            tby = FAR
+            cy = 0
+            if dy > 1e-12:
+                tby = (y0 + (by + 1) * bres - oy) / dy
+                cy = 3
+            elif dy < -1e-12:
+                tby = (y0 + by * bres - oy) / dy
+                cy = 4
+            t_bx = min(tbx, tby)
+            if t_zero <= t_bx:
+                if t_zero > tmax:
+                    return FAR, 0, 0
+                jx = min(max(np.int64(math.floor((ox + t_zero * dx - x0) / res)), bx * BLOCK_GROUND), w - 1)
+                jy = min(max(np.int64(math.floor((oy + t_zero * dy - y0) / res)), by * BLOCK_GROUND), h - 1)
+                return t_zero, gcls[jy, jx], 0
+            if t_bx > tb:
+                return FAR, 0, 0
+            code = cx if tbx <= tby else cy
+            t_in = t_bx
+            first = False
+            tj = t_bx + 1e-7
+            ix = np.int64(math.floor((ox + tj * dx - x0) / res))
+            iy = np.int64(math.floor((oy + tj * dy - y0) / res))
+            if abs(dx) > 1e-12:
+                tmx = (x0 + (ix + (1 if dx > 0 else 0)) * res - ox) / dx
+            if abs(dy) > 1e-12:
+                tmy = (y0 + (iy + (1 if dy > 0 else 0)) * res - oy) / dy
+            continue
         c = gcls[iy, ix]
         hc = cls_height[c]
         z_in = oz + dz * t_in
@@ -380,6 +459,7 @@ def cast_rays(
     max_range,
     gmeta,
     gcls,
+    raised,
     stripe,
     cls_height,
     cls_rgb,
@@ -390,6 +470,7 @@ def cast_rays(
     cell_start,
     cell_items,
     cell_ztop,
+    coarse_ztop,
     kind,
     geo,
     planes,
@@ -414,17 +495,21 @@ def cast_rays(
     out_mat,
     out_refl,
 ):
-    """Casts every ray; writes nearest hits into the ``out_*`` arrays (``out_t = FAR`` for none).
+    """Casts every ray; writes nearest hits into the ``out_*`` arrays (``out_t = inf`` for none).
+
+    ``origins`` is (N, 3), or (1, 3) for one origin shared by all N rays of ``dirs``.
 
     ``material_table`` rows: (window material, roof material, glass albedo r, g, b, window reflectance,
     vehicle glass material, vehicle glass reflectance) and per-material reflectance in ``cls_reflect`` for ground.
     """
-    n = origins.shape[0]
+    n = dirs.shape[0]
+    one_origin = 1 if origins.shape[0] == 1 else 0
     n_dyn = dyn_geo.shape[0]
     for r in prange(n):
-        ox = origins[r, 0]
-        oy = origins[r, 1]
-        oz = origins[r, 2]
+        ro = np.int64(0) if one_origin == 1 else np.int64(r)
+        ox = origins[ro, 0]
+        oy = origins[ro, 1]
+        oz = origins[ro, 2]
         dx = dirs[r, 0]
         dy = dirs[r, 1]
         dz = dirs[r, 2]
@@ -451,7 +536,7 @@ def cast_rays(
                 best_dyn = True
         lim = min(tmax, best_t)
         t, p, f = _objects_nearest(
-            ox, oy, oz, dx, dy, dz, lim, grid_meta, cell_start, cell_items, cell_ztop, kind, geo, planes
+            ox, oy, oz, dx, dy, dz, lim, grid_meta, cell_start, cell_items, cell_ztop, coarse_ztop, kind, geo, planes
         )
         if t < best_t:
             best_t = t
@@ -459,7 +544,7 @@ def cast_rays(
             best_f = f
             best_dyn = False
         lim = min(tmax, best_t)
-        tg, gc, code = _ground_hit(ox, oy, oz, dx, dy, dz, lim, gmeta, gcls, cls_height)
+        tg, gc, code = _ground_hit(ox, oy, oz, dx, dy, dz, lim, gmeta, gcls, raised, cls_height)
         if tg < FAR and tg <= lim:
             hx = ox + tg * dx
             hy = oy + tg * dy
@@ -491,9 +576,9 @@ def cast_rays(
             out_refl[r] = min(max(cls_reflect[gc] * (0.85 + 0.15 * tone), 0.0), 1.0)
             continue
         if best_p < 0:
-            out_t[r] = FAR
+            out_t[r] = np.inf
             for ch in range(3):
-                out_p[r, ch] = FAR
+                out_p[r, ch] = np.inf
                 out_n[r, ch] = 0.0
                 out_rgb[r, ch] = 0.0
             out_mat[r] = 0

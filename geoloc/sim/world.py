@@ -575,6 +575,12 @@ class World:
                 px = (g.points_m - [self._gx0, self._gy0]) / sres - 0.5
                 cv2.fillPoly(stripe, [np.round(px * one).astype(np.int32)], code, cv2.LINE_8, shift)
         self._stripe = stripe
+        # blocks of the raster that contain raised cells (the ray walk jumps over the others)
+        b = rc.BLOCK_GROUND
+        hb, wb = -(-h // b), -(-w // b)
+        up = np.zeros((hb * b, wb * b), np.uint8)
+        up[:h, :w] = (self.cls_height > 0).astype(np.uint8)[img]
+        self._raised = up.reshape(hb, b, wb, b).max(axis=(1, 3))
         self._gmeta = np.array([self._gx0, self._gy0, res, w, h, CURB_HEIGHT_M, sres, sw, sh], np.float64)
 
     def _make_parked(self, rng: np.random.Generator) -> Vehicles:
@@ -748,6 +754,11 @@ class World:
         if len(cells_a):
             np.maximum.at(ztop, cells_a, bbox[items_a, 4])
         self._cell_ztop = ztop
+        b = rc.BLOCK_OBJ
+        nbx, nby = -(-nx // b), -(-ny // b)
+        coarse = np.zeros((nby * b, nbx * b))
+        coarse[:ny, :nx] = ztop.reshape(ny, nx)
+        self._coarse_ztop = coarse.reshape(nby, b, nbx, b).max(axis=(1, 3))
         zmax = float(bbox[:, 4].max()) + 0.01 if len(bbox) else 0.0
         self._grid_meta = np.array([x0, y0, cs, nx, ny, max(zmax, 3.0)], np.float64)
 
@@ -827,11 +838,13 @@ class World:
         Returns:
             :class:`RayHits` for the N rays.
         """
-        o = np.ascontiguousarray(origins_world, dtype=np.float64)
+        o = np.asarray(origins_world, dtype=np.float64)
         d = np.ascontiguousarray(dirs_world, dtype=np.float64)
         if o.ndim != 2 or o.shape[1] != 3 or d.shape != o.shape:
             raise ValueError(f"raycast: origins {o.shape} and dirs {d.shape} must both be (N, 3)")
-        n = len(o)
+        n = len(d)
+        # one origin broadcast to all rays (a sensor's centre): pass it once
+        o = np.ascontiguousarray(o[:1] if n and o.strides[0] == 0 else o)
         box = (o[:, :2].min(axis=0), o[:, :2].max(axis=0)) if n else None
         dyn = self._dynamic(t_s, box, float(max_range_m))
         out_t = np.empty(n, np.float64)
@@ -847,6 +860,7 @@ class World:
             float(max_range_m),
             self._gmeta,
             self.ground_cls,
+            self._raised,
             self._stripe,
             self.cls_height,
             self.cls_rgb,
@@ -857,6 +871,7 @@ class World:
             self._cell_start,
             self._cell_items,
             self._cell_ztop,
+            self._coarse_ztop,
             pr["kind"],
             pr["geo"],
             pr["planes"],
@@ -877,9 +892,6 @@ class World:
             out_mat,
             out_refl,
         )
-        miss = out_t >= rc.FAR
-        out_t[miss] = np.inf
-        out_p[miss] = np.inf
         return RayHits(out_t, out_p, out_n, out_rgb, out_mat, out_refl)
 
     def ground_albedo(self, xy_m: np.ndarray) -> np.ndarray:
