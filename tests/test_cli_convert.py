@@ -36,3 +36,11 @@ def test_convert_options_and_errors(tmp_path, capsys):
         with pytest.raises(SystemExit) as err:
             main(["convert", "gtsam-kitti", "--out", str(out), *bad])
         assert err.value.code == 2
+
+
+def test_convert_into_a_file_is_an_error(tmp_path, caplog):
+    out = tmp_path / "a_file"
+    out.write_text("keep me\n")
+    assert main(["convert", "gtsam-kitti", "--out", str(out), "--every-n", "10"]) == 1
+    assert f"{out}: exists and is not a folder" in caplog.text
+    assert out.read_text() == "keep me\n"

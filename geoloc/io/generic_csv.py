@@ -439,9 +439,12 @@ def write_generic_drive(folder: str | os.PathLike, drive: Drive) -> None:
     ground truth are not stored.
 
     Raises:
-        ValueError: the drive has neither IMU samples nor measurements (the reader would refuse the folder).
+        ValueError: the drive has neither IMU samples nor measurements (the reader would refuse the folder), or
+            ``folder`` is a file.
     """
     folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"{folder}: exists and is not a folder; a generic CSV drive is written into a folder")
     if drive.imu is None and not drive.measurements:
         raise ValueError(f"{folder}: drive {drive.name!r} has neither IMU samples nor measurements to write")
     if drive.frames:
