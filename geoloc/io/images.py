@@ -9,7 +9,9 @@ import numpy as np
 
 
 def read_image(path: Path) -> np.ndarray:
-    """Reads an image file as uint8 RGB (H, W, 3), or (H, W) when the file is grey.
+    """Reads an image file as RGB (H, W, 3), or (H, W) when the file is grey; an alpha channel is dropped.
+
+    The dtype is the file's: uint8 for camera images, uint16 for 16-bit PNGs (e.g. depth maps in metres * 256).
 
     Raises:
         FileNotFoundError: the file does not exist.
