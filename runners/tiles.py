@@ -74,6 +74,8 @@ def _run_import(args: argparse.Namespace) -> int:
 
 
 def _run_crop(args: argparse.Namespace) -> int:
+    if args.out.is_dir():
+        raise ValueError(f"{args.out}: is a folder; --out names the PNG file to write")
     crop = TileSource(args.tiles).crop(args.lat, args.lon, args.bearing_deg, args.mpp, args.size_px)
     ok, png = cv2.imencode(".png", cv2.cvtColor(crop.image, cv2.COLOR_RGB2BGR))
     if not ok:

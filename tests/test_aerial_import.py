@@ -172,3 +172,10 @@ def test_cli_import_and_crop(tmp_path):
     assert crop.shape == (300, 300, 3)
     assert ncc(crop[20:-20, 20:-20], img[126:386, 126:386]) > 0.9
     assert cli_main(["tiles", "crop", str(tmp_path / "nothing"), "--lat", "0", "--lon", "0", "--out", str(png)]) == 1
+    # --out that is a folder (crop) or a file (import): an error, no traceback
+    assert (
+        cli_main(["tiles", "crop", str(out), "--lat", str(ORTHO_LAT), "--lon", str(ORTHO_LON), "--out", str(out)]) == 1
+    )
+    args = ["tiles", "import", str(ORTHO_JPG), "--lat", str(ORTHO_LAT), "--lon", str(ORTHO_LON), "--zoom", "18"]
+    assert cli_main([*args, "--out", str(png)]) == 1
+    assert read_image(png).shape == (300, 300, 3)  # untouched

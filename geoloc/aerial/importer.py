@@ -99,8 +99,13 @@ def render_tiles(
 
     Returns:
         The layout written to ``out_dir/layout.json``.
+
+    Raises:
+        ValueError: ``out_dir`` is a file, or holds tiles of another zoom, format or tile size.
     """
     out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"{out_dir}: exists and is not a folder; tiles are written into a folder")
     layout = _merged_layout(out_dir, replace(layout, bounds=None))
     todo = tiles.tiles() if isinstance(tiles, TileBounds) else list(tiles)
     written: TileBounds | None = None
