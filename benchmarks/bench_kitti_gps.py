@@ -7,9 +7,9 @@ runs, gets 0.77 m). Also reported: online (causal) iSAM2, the EKF, IMU-only and 
 
 Config (the overrides below, on top of configs/estimators/*.yaml; reasons in docs/estimators.md): the gyroscope
 density of the logs' metadata (1.75e-4 rad/s/sqrt(Hz)) leaves the IMU factors' roll and pitch residuals at 3 to
-5 sigma, 2e-3 makes them consistent; the height is free (the logs climb 8 m); a loose non-holonomic constraint
-(0.3 m/s: the IMU is not at the rear axle), refrozen 3 times in batch; GPS sigma 0.1 m (the OXTS RT3003's
-differential figure; GTSAM's example assumes 0.265 m). The vehicle moves at the start: the initial velocity is
+5 sigma, 2e-3 makes them consistent; height prior 1 m (the logs' GPS height stays within -1.9..0.7 m); a loose
+non-holonomic constraint (0.3 m/s: the IMU is not at the rear axle), refrozen 3 times in batch; GPS sigma 0.1 m
+(the OXTS RT3003's differential figure; GTSAM's example assumes 0.265 m). The vehicle moves at the start: the initial velocity is
 unknown (0 +- 10 m/s), as in GTSAM's example. The logs' GPS is also the ground truth, so the floor of the
 held-out error is the GPS noise.
 
@@ -43,7 +43,7 @@ GPS_SIGMA_M = 0.1
 GRAPH = [
     "graph.imu.gyro_sigma_radps=2e-3",
     "graph.imu.gyro_bias_rw_sigma_radps=1e-5",
-    "graph.constraints.z_sigma_m=0",
+    "graph.constraints.z_sigma_m=1",
     "graph.constraints.nonholonomic=true",
     "graph.constraints.lateral_sigma_mps=0.3",
     "graph.constraints.vertical_sigma_mps=0.3",
