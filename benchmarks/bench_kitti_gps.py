@@ -9,9 +9,9 @@ Config (the overrides below, on top of configs/estimators/*.yaml; reasons in doc
 density of the logs' metadata (1.75e-4 rad/s/sqrt(Hz)) leaves the IMU factors' roll and pitch residuals at 3 to
 5 sigma, 2e-3 makes them consistent; height prior 1 m (the logs' GPS height stays within -1.9..0.7 m); a loose
 non-holonomic constraint (0.3 m/s: the IMU is not at the rear axle), refrozen 3 times in batch; GPS sigma 0.1 m
-(the OXTS RT3003's differential figure; GTSAM's example assumes 0.265 m). The vehicle moves at the start: the initial velocity is
-unknown (0 +- 10 m/s), as in GTSAM's example. The logs' GPS is also the ground truth, so the floor of the
-held-out error is the GPS noise.
+(the OXTS RT3003's differential figure; GTSAM's example assumes 0.265 m). The vehicle moves at the start: the
+initial velocity is unknown (0 +- 10 m/s), as in GTSAM's example. The logs' GPS is also the ground truth, so the
+floor of the held-out error is the GPS noise.
 
     /work/venv/bin/python benchmarks/bench_kitti_gps.py [--out benchmarks/results/bench_kitti_gps.json]
 """
