@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import kitti_fixtures as kf
 import numpy as np
@@ -14,6 +15,14 @@ from geoloc.io.generic_csv import write_generic_drive
 from geoloc.types import Drive, ImuSamples, PoseMeasurement
 
 EXAMPLES = ("kitti360", "kitti_raw", "generic_csv", "gtsam_kitti")
+REAL_DRIVE = (
+    Path(__file__).resolve().parents[2]
+    / "shared"
+    / "data"
+    / "kitti_raw_sample"
+    / "2011_09_26"
+    / "2011_09_26_drive_0001_sync"
+)
 
 
 @pytest.mark.parametrize("name", EXAMPLES)
@@ -67,6 +76,22 @@ def test_kitti_raw_example_and_oxts_axes(tmp_path):
         open_drive_from_config(DatasetConfig(path=str(drive_dir), sequence=kf.SEQ))
     # format auto detects the layout
     assert open_drive_from_config(DatasetConfig(path=str(drive_dir))).name == kf.RAW_DRIVE
+
+
+def test_kitti_raw_example_on_the_real_sample():
+    if not (REAL_DRIVE / "oxts" / "data" / "0000000000.txt").is_file():
+        pytest.skip(f"real KITTI sample not found at {REAL_DRIVE}")
+    record = (REAL_DRIVE / "oxts" / "data" / "0000000000.txt").read_text().split()
+    with pytest.warns(UserWarning, match="OXTS records missing"):
+        body = open_drive_from_config(load_dataset_config("datasets/kitti_raw.yaml", [f"path={REAL_DRIVE}"]))
+    with pytest.warns(UserWarning, match="OXTS records missing"):
+        level = open_drive_from_config(
+            load_dataset_config("datasets/kitti_raw.yaml", [f"path={REAL_DRIVE}", "oxts_imu_axes=level"])
+        )
+    assert (body.anchor.lat_deg, body.anchor.lon_deg) == (float(record[0]), float(record[1]))
+    np.testing.assert_array_equal(body.imu.accel_mps2[0], [float(v) for v in record[11:14]])  # ax ay az
+    np.testing.assert_array_equal(level.imu.accel_mps2[0], [float(v) for v in record[14:17]])  # af al au
+    np.testing.assert_array_equal(level.imu.gyro_radps[0], [float(v) for v in record[20:23]])  # wf wl wu
 
 
 def test_generic_csv_example(tmp_path):
