@@ -733,3 +733,18 @@ def ground_lookup(xy, gmeta, gcls, stripe, cls_height, cls_rgb, cls_noise, seed,
         tone = ground_tone(x, y, c, cls_noise, seed, gmeta, stripe)
         for ch in range(3):
             out_rgb[r, ch] = min(max(cls_rgb[c, ch] * tone, 0.0), 1.0)
+
+
+@njit(cache=True, parallel=True)
+def raised_blocks(gcls, cls_raised, block):
+    """(ceil(H / block), ceil(W / block)) uint8: 1 where a block of the ground raster has a raised cell."""
+    h, w = gcls.shape
+    hb = (h + block - 1) // block
+    wb = (w + block - 1) // block
+    out = np.zeros((hb, wb), np.uint8)
+    for by in prange(hb):
+        for y in range(by * block, min((by + 1) * block, h)):
+            for x in range(w):
+                if cls_raised[gcls[y, x]]:
+                    out[by, x // block] = 1
+    return out

@@ -576,11 +576,7 @@ class World:
                 cv2.fillPoly(stripe, [np.round(px * one).astype(np.int32)], code, cv2.LINE_8, shift)
         self._stripe = stripe
         # blocks of the raster that contain raised cells (the ray walk jumps over the others)
-        b = rc.BLOCK_GROUND
-        hb, wb = -(-h // b), -(-w // b)
-        up = np.zeros((hb * b, wb * b), np.uint8)
-        up[:h, :w] = (self.cls_height > 0).astype(np.uint8)[img]
-        self._raised = up.reshape(hb, b, wb, b).max(axis=(1, 3))
+        self._raised = rc.raised_blocks(img, (self.cls_height > 0).astype(np.uint8), rc.BLOCK_GROUND)
         self._gmeta = np.array([self._gx0, self._gy0, res, w, h, CURB_HEIGHT_M, sres, sw, sh], np.float64)
 
     def _make_parked(self, rng: np.random.Generator) -> Vehicles:
