@@ -290,6 +290,16 @@ def test_bad_oxts_record_and_imu_csv(tmp_path):
         read_kitti360_drive(root, SEQ)
 
 
+def test_poses_without_a_frame_warn(tmp_path):
+    root = kf.write_kitti360(tmp_path, n=5)  # poses at frames 0, 2, 4
+    for folder in ("data_3d_raw/{s}/velodyne_points", *(f"data_2d_raw/{{s}}/image_0{i}" for i in range(4))):
+        stamps = root / folder.format(s=SEQ) / "timestamps.txt"
+        stamps.write_text("\n".join(stamps.read_text().splitlines()[:3]) + "\n")  # frames 0..2 only
+    with pytest.warns(UserWarning, match=r"poses.txt: 1 of 3 poses are at frames without a timestamp \(frames 4\)"):
+        gt = read_kitti360_drive(root, SEQ, ground_truth="poses").ground_truth
+    assert len(gt) == 2
+
+
 def test_nan_in_poses_txt(tmp_path):
     root = kf.write_kitti360(tmp_path, n=3)
     poses = root / "data_poses" / SEQ / "poses.txt"
@@ -403,7 +413,8 @@ def test_writer_round_trip(tmp_path):
     dataformat = (tmp_path / "data_poses_oxts" / "data_poses" / SEQ / "oxts" / "dataformat.txt").read_text()
     assert [line.split(":")[0] for line in dataformat.splitlines()] == list(OXTS_FIELD_NAMES)
     # poses.txt as ground truth, in the reader's own anchor
-    gt = read_kitti360_drive(tmp_path, SEQ, ground_truth="poses").ground_truth
+    with pytest.warns(UserWarning, match=r"1 of 3 poses are at frames without a timestamp \(frames 4\)"):
+        gt = read_kitti360_drive(tmp_path, SEQ, ground_truth="poses").ground_truth
     np.testing.assert_allclose(gt.t_s, t_frames[[0, 2]], atol=1e-6)  # frame 4 has no frame
     np.testing.assert_allclose(gt.T_world_body, drive.ground_truth.T_world_body[[0, 2]], atol=1e-6)
 

@@ -30,6 +30,7 @@ Frames (docs/formats/kitti.md; conventions of kitti360Scripts):
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -427,6 +428,14 @@ def read_kitti360_drive(
         poses = read_kitti360_poses(paths.root, sequence, anchor)
         t_of = {f.index: f.t_s for f in frames}
         keep = np.array([int(i) in t_of for i in poses.frame_index], dtype=bool)
+        if not keep.all():
+            dropped = poses.frame_index[~keep]
+            shown = ", ".join(str(i) for i in dropped[:10]) + (", ..." if len(dropped) > 10 else "")
+            warnings.warn(
+                f"{paths.poses_txt}: {len(dropped)} of {len(keep)} poses are at frames without a timestamp "
+                f"(frames {shown}); they are left out of the ground truth",
+                stacklevel=2,
+            )
         gt = PoseSeries(np.array([t_of[int(i)] for i in poses.frame_index[keep]]), poses.T_world_body[keep])
     if imu_source == "imu_csv" or (imu_source == "auto" and paths.imu_csv.is_file()):
         imu = read_imu_csv(require_file(paths.imu_csv, "IMU samples (imu_source='imu_csv')"))
