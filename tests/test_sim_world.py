@@ -264,6 +264,15 @@ def test_aerial_epoch_differs_from_drive(drive_world, aerial_world):
     diff = np.abs(drive_world.ground_albedo(grass)[g] - aerial_world.ground_albedo(grass)[g]).mean()
     assert diff > 0.02
     assert not np.allclose(drive_world.sun_dir_world, aerial_world.sun_dir_world)
+    # the asphalt's texture is not shared: brightness along a lane is uncorrelated between the epochs
+    lane = drive_world.town.roads.lane_centreline(0)
+    s = np.linspace(0.0, 1.0, 2000)
+    pts = np.column_stack([np.interp(s, np.linspace(0, 1, len(lane)), lane[:, k]) for k in (0, 1)])
+    on_road = drive_world.ground_class(pts) == GroundClass.ROAD
+    assert on_road.sum() > 1000
+    b_drive = drive_world.ground_albedo(pts[on_road]).mean(axis=1)
+    b_aerial = aerial_world.ground_albedo(pts[on_road]).mean(axis=1)
+    assert abs(np.corrcoef(b_drive, b_aerial)[0, 1]) < 0.3
     with pytest.raises(ValueError, match="epoch"):
         World.from_town(drive_world.town, "night")
 

@@ -863,26 +863,25 @@ def _place_along_roads(cfg, rng, roads: RoadGraph, occ_build: _Occupancy, occ_ro
                         continue
                     b = _building(cfg, rng, center, size, yaw)
                     depth = size[1]
-                    if True:
-                        occ_build.fill(b.footprint_m())
-                        buildings.append(b)
-                        if setback > 2.5 and rng.random() < cfg.hedge_prob:
-                            hp = p + nrm * (base + 0.8)
-                            a, bb = hp - t * 0.5 * (front + gap - 1.0), hp + t * 0.5 * (front + gap - 1.0)
-                            hedge_line = np.stack([a, bb])
-                            if occ_road.free(_rect_corners(hp, np.array([front + gap, 1.0]), yaw)):
-                                hedges.append(_hedge(rng, hedge_line))
-                        if rng.random() < cfg.garden_tree_prob:
-                            txy = center + nrm * (depth / 2 + rng.uniform(3.0, 7.0)) + t * rng.uniform(-3, 3)
-                            if occ_build.point_free(txy):
-                                trees.append(_tree(rng, txy, street=False))
-                        if rng.random() < cfg.second_row_prob:
-                            d2 = rng.uniform(cfg.building_depth_min_m, cfg.building_depth_max_m)
-                            c2 = center + nrm * (depth / 2 + rng.uniform(6.0, 12.0) + d2 / 2)
-                            b2 = _building(cfg, rng, c2, np.array([front * rng.uniform(0.6, 1.0), d2]), yaw)
-                            if occ_build.free(_rect_corners(c2, b2.size_m + 1.0, yaw)):
-                                occ_build.fill(b2.footprint_m())
-                                buildings.append(b2)
+                    occ_build.fill(b.footprint_m())
+                    buildings.append(b)
+                    if setback > 2.5 and rng.random() < cfg.hedge_prob:
+                        hp = p + nrm * (base + 0.8)
+                        a, bb = hp - t * 0.5 * (front + gap - 1.0), hp + t * 0.5 * (front + gap - 1.0)
+                        hedge_line = np.stack([a, bb])
+                        if occ_road.free(_rect_corners(hp, np.array([front + gap, 1.0]), yaw)):
+                            hedges.append(_hedge(rng, hedge_line))
+                    if rng.random() < cfg.garden_tree_prob:
+                        txy = center + nrm * (depth / 2 + rng.uniform(3.0, 7.0)) + t * rng.uniform(-3, 3)
+                        if occ_build.point_free(txy):
+                            trees.append(_tree(rng, txy, street=False))
+                    if rng.random() < cfg.second_row_prob:
+                        d2 = rng.uniform(cfg.building_depth_min_m, cfg.building_depth_max_m)
+                        c2 = center + nrm * (depth / 2 + rng.uniform(6.0, 12.0) + d2 / 2)
+                        b2 = _building(cfg, rng, c2, np.array([front * rng.uniform(0.6, 1.0), d2]), yaw)
+                        if occ_build.free(_rect_corners(c2, b2.size_m + 1.0, yaw)):
+                            occ_build.fill(b2.footprint_m())
+                            buildings.append(b2)
                 s += front + gap
     return buildings, hedges, trees, lots, slots
 

@@ -475,7 +475,9 @@ class World:
         self.seed = int(seed)
         self.config = config or WorldConfig()
         rng = np.random.default_rng([town.seed & 0xFFFFFFFF, _stable_seed(epoch), self.seed & 0xFFFFFFFF, 0x3D])
-        self._noise_seed = int(_stable_seed("noise", town.seed) & 0xFFFF)
+        # surface texture (asphalt grain, lawn patches, crop rows' waviness) differs between epochs: no pixel
+        # pattern is shared between the drive and the orthophoto, only the structure is
+        self._noise_seed = int(_stable_seed("noise", town.seed, epoch, self.seed) & 0xFFFF)
         if epoch == "drive":
             self.season = "summer"
             az, el = rng.uniform(-math.pi, math.pi), math.radians(rng.uniform(30.0, 60.0))
