@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
-from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -30,11 +29,8 @@ class ConfigError(ValueError):
 
 
 def config_dir() -> Path:
-    """The ``configs/`` folder shipped with geoloc (repository checkout or installed package data)."""
-    repo = Path(__file__).resolve().parent.parent / "configs"
-    if repo.is_dir():
-        return repo
-    return Path(str(resources.files("geoloc"))) / "configs"
+    """The ``configs/`` folder of the geoloc checkout (geoloc is installed editable from its repository)."""
+    return Path(__file__).resolve().parent.parent / "configs"
 
 
 def load_config(
@@ -75,8 +71,10 @@ def load_config(
         if overrides:
             merged = OmegaConf.merge(merged, OmegaConf.from_dotlist(list(overrides)))
         obj = OmegaConf.to_object(merged)
-    except OmegaConfBaseException as e:
+    except (OmegaConfBaseException, ValueError) as e:  # ValueError: a schema's own __post_init__ check
         where = f"{path}" if path is not None else "overrides"
+        if path is not None and overrides:
+            where += f" with overrides {list(overrides)}"
         raise ConfigError(f"{where}: {e}".replace("\n", "; ")) from e
     return obj  # type: ignore[return-value]
 

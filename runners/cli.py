@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if args.command is None else 2
     try:
         return int(args.func(args) or 0)
-    except (FileNotFoundError, ValueError) as e:  # bad input: a clear message, no traceback
+    except (OSError, ValueError) as e:  # bad input, unreadable or unwritable files: a message, no traceback
         logging.getLogger("geoloc").error("%s", e)
         return 1
 

@@ -84,3 +84,19 @@ def test_cli_help(capsys):
 
     assert main([]) == 0
     assert "COMMAND" in capsys.readouterr().out
+
+
+@dataclass
+class _Checked:
+    rate_hz: float = 10.0
+
+    def __post_init__(self):
+        if self.rate_hz <= 0:
+            raise ValueError(f"rate_hz={self.rate_hz}: must be positive")
+
+
+def test_config_post_init_errors_name_the_file(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("rate_hz: -1.0\n")
+    with pytest.raises(ConfigError, match=r"c\.yaml.*rate_hz=-1.0: must be positive"):
+        load_config(_Checked, f)
