@@ -5,13 +5,13 @@ Target: smoothed 2-D RMSE on the held-out epochs <= 0.70 m (aim 0.5 m; GTSAM's I
 runs, gets 0.77 m). Also reported: online (causal) iSAM2, the EKF, IMU-only and iSAM2's per-update time
 (GTSAM's example: 0.47 ms median on these logs).
 
-Config (the overrides below, on top of configs/estimators/*.yaml; reasons in docs/estimators.md): the gyroscope
-density of the logs' metadata (1.75e-4 rad/s/sqrt(Hz)) leaves the IMU factors' roll and pitch residuals at 3 to
-5 sigma, 2e-3 makes them consistent; height prior 1 m (the logs' GPS height stays within -1.9..0.7 m); a loose
-non-holonomic constraint (0.3 m/s: the IMU is not at the rear axle), refrozen 3 times in batch; GPS sigma 0.1 m
-(the OXTS RT3003's differential figure; GTSAM's example assumes 0.265 m). The vehicle moves at the start: the
-initial velocity is unknown (0 +- 10 m/s), as in GTSAM's example. The logs' GPS is also the ground truth, so the
-floor of the held-out error is the GPS noise.
+Config: the profile configs/profiles/gtsam_kitti.yaml, the one that ``geoloc compare DRIVE --profile gtsam_kitti``
+applies (reasons in docs/estimators.md): gyroscope density 2e-3 instead of the metadata's 1.75e-4, height prior 1 m,
+loose non-holonomic constraint in batch, GPS sigma 0.1 m, initial velocity unknown. The logs' GPS is also the ground
+truth, so the floor of the held-out error is the GPS noise. The same table from the command line:
+
+    geoloc convert gtsam-kitti --out runs/kitti --every-n 10
+    geoloc compare runs/kitti --out runs/kitti/compare --profile gtsam_kitti
 
     /work/venv/bin/python benchmarks/bench_kitti_gps.py [--out benchmarks/results/bench_kitti_gps.json]
 """
@@ -25,51 +25,37 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from geoloc.config import load_config  # noqa: E402
 from geoloc.io.atomic import write_text_atomic  # noqa: E402
 from geoloc.io.gtsam_kitti import gtsam_kitti_drive  # noqa: E402
 from geoloc.metrics import evaluate_trajectory  # noqa: E402
 from runners._estimators import (  # noqa: E402
-    StartConfig,
+    ESTIMATORS,
     comparison_dict,
     format_table,
-    load_estimator_config,
+    load_run_configs,
     prepare_inputs,
     run_named,
 )
 
 EVERY_N = 10
-GPS_SIGMA_M = 0.1
-GRAPH = [
-    "graph.imu.gyro_sigma_radps=2e-3",
-    "graph.imu.gyro_bias_rw_sigma_radps=1e-5",
-    "graph.constraints.z_sigma_m=1",
-    "graph.constraints.nonholonomic=true",
-    "graph.constraints.lateral_sigma_mps=0.3",
-    "graph.constraints.vertical_sigma_mps=0.3",
-]
-OVERRIDES = {
-    "imu_only": [],
-    "ekf": [],
-    # online, the constraint's directions are frozen at the predicted heading, which position-only fixes every
-    # 10 s leave degrees off: iSAM2 runs without it
-    "isam2": [*GRAPH, "graph.constraints.nonholonomic=false", "isam2.lag_s=30"],
-    "batch": [*GRAPH, "batch.nonholonomic_passes=3"],
-}
-START = ["velocity=unknown", "sigma_xy_m=0.1", "sigma_yaw_deg=5"]
+PROFILE = "gtsam_kitti"
 TARGET_RMSE_M = 0.70
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "bench_kitti_gps.json"))
+    parser.add_argument("--profile", default=PROFILE, help=f"profile name or YAML file (default {PROFILE})")
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="as geoloc compare's, on top of the profile")
     args = parser.parse_args(argv)
 
-    drive = gtsam_kitti_drive(every_n=EVERY_N, gps_sigma_m=GPS_SIGMA_M)
-    inputs = prepare_inputs(drive, load_config(StartConfig, None, START))
+    cfg = load_run_configs(ESTIMATORS, args.overrides, args.profile)
+    # the drive as `geoloc convert gtsam-kitti --every-n 10` writes it (GTSAM's GPS sigma; the profile sets 0.1 m)
+    drive = gtsam_kitti_drive(every_n=EVERY_N)
+    inputs = prepare_inputs(drive, cfg.start, cfg.measurements)
     runs = []
-    for name in ("imu_only", "ekf", "isam2", "batch"):
-        runs.extend(run_named(name, inputs, load_estimator_config(name, None, OVERRIDES[name]), progress=True))
+    for name, est_cfg in cfg.estimators.items():
+        runs.extend(run_named(name, inputs, est_cfg, cfg.metrics, progress=True))
     print(f"KITTI gtsam logs: {len(inputs.measurements)} GPS fixes used, {len(inputs.held_out_t_s)} held out\n")
     print("held-out epochs:")
     print(format_table(runs, held_out=True))
@@ -80,9 +66,8 @@ def main(argv: list[str] | None = None) -> int:
         {
             "benchmark": "bench_kitti_gps",
             "every_n": EVERY_N,
-            "gps_sigma_m": GPS_SIGMA_M,
-            "overrides": OVERRIDES,
-            "start": START,
+            "profile": cfg.profile,
+            "overrides": args.overrides,
             "target_held_out_rmse_m": TARGET_RMSE_M,
             "gtsam_example": {"held_out_rmse_m": 0.77, "all_rmse_m": 0.73, "update_ms_median": 0.47},
         },
@@ -92,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     after = inputs.held_out_t_s[inputs.held_out_t_s > t_fix]
     print(f"\nheld-out RMSE after the first fix ({len(after)} epochs):")
     for r in runs:
-        m = evaluate_trajectory(r.trajectory, inputs.ground_truth, t_eval_s=after)
+        m = evaluate_trajectory(r.trajectory, inputs.ground_truth, cfg.metrics, t_eval_s=after)
         result["estimators"][r.label]["held_out_after_first_fix"] = m.to_dict()
         print(f"  {r.label:<16}{m.ape_rmse_m:>10.3f} m (mean {m.ape_mean_m:.3f} m, max {m.ape_max_m:.3f} m)")
     smoothed = {r.label: r.metrics_held_out.ape_rmse_m for r in runs if r.label in ("batch", "isam2_smoothed")}

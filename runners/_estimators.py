@@ -12,6 +12,12 @@ are also reported on the held-out epochs (ground-truth epochs without a measurem
 
 Initial state: the ground truth's pose at the start (its first epoch inside the IMU's span), with the sigmas of
 :class:`StartConfig`; the initial velocity is the ground truth's finite difference or unknown (by config).
+
+Profiles: one YAML file per kind of drive (``configs/profiles/<name>.yaml``, or any file) with the sections
+``start``, ``metrics``, ``measurements`` and one per estimator (``imu_only``, ``ekf``, ``isam2``, ``batch``); each
+section is applied on top of the estimator's file in configs/estimators/, the command line's overrides last
+(:func:`load_profile`, :func:`load_run_configs`). ``geoloc compare|track|smooth --profile NAME`` and the
+benchmarks read the same files.
 """
 
 from __future__ import annotations
@@ -33,7 +39,13 @@ from geoloc.types import Drive, ImuSamples, PoseMeasurement, PoseSeries
 __all__ = [
     "ESTIMATORS",
     "ROWS",
+    "PROFILE_SECTIONS",
     "StartConfig",
+    "MeasurementConfig",
+    "Profile",
+    "RunConfigs",
+    "load_profile",
+    "load_run_configs",
     "RunInputs",
     "EstimatorRun",
     "load_estimator_config",
@@ -61,6 +73,8 @@ CONFIG_FILES = {
     "isam2": "estimators/isam2.yaml",
     "batch": "estimators/batch.yaml",
 }
+#: the sections of a profile (configs/profiles/*.yaml)
+PROFILE_SECTIONS = ("start", "metrics", "measurements", *ESTIMATORS)
 TABLE_KEYS = ("ape_mean_m", "ape_rmse_m", "ape_median_m", "ape_max_m", "yaw_mean_deg", "tracked")
 
 
@@ -82,6 +96,136 @@ class StartConfig:
     velocity: str = "truth"
     velocity_sigma_mps: float = 0.5
     unknown_velocity_sigma_mps: float = 10.0
+
+
+@dataclass
+class MeasurementConfig:
+    """What the runner changes in a drive's measurements (override as ``measurements.KEY=VALUE``).
+
+    Attributes:
+        position_sigma_m: when set, every measurement's position covariance becomes ``position_sigma_m**2 * I``
+            (x-y and position-yaw correlations dropped, the yaw variance kept): the sensor's figure where the
+            drive's files carry another (e.g. the gtsam KITTI logs converted with GTSAM's example's 0.265 m).
+    """
+
+    position_sigma_m: float | None = None
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A profile: per section (:data:`PROFILE_SECTIONS`) the ``key=value`` overrides it applies.
+
+    Attributes:
+        path: the YAML file.
+        overrides: section -> overrides, in file order (sections absent from the file are empty).
+    """
+
+    path: str
+    overrides: Mapping[str, tuple[str, ...]]
+
+    def section(self, name: str) -> tuple[str, ...]:
+        return self.overrides.get(name, ())
+
+
+def _dotlist(node, prefix: str = "") -> list[str]:
+    """Flattens a nested mapping into ``a.b=value`` overrides (YAML scalars: true/false/null, numbers, text)."""
+    if isinstance(node, Mapping):
+        out = []
+        for key, value in node.items():
+            out.extend(_dotlist(value, f"{prefix}{key}."))
+        return out
+    if isinstance(node, bool):
+        text = "true" if node else "false"
+    elif node is None:
+        text = "null"
+    elif isinstance(node, (int, float)):
+        text = repr(node)
+    elif isinstance(node, str):
+        text = node
+    else:
+        raise ValueError(f"{prefix[:-1]}: expected a mapping or a scalar, got {type(node).__name__}")
+    return [f"{prefix[:-1]}={text}"]
+
+
+def load_profile(name_or_path: str) -> Profile:
+    """Loads a profile: a name (``gtsam_kitti`` -> ``configs/profiles/gtsam_kitti.yaml``) or a YAML file path.
+
+    Raises:
+        FileNotFoundError: no such profile (the message lists the shipped ones).
+        ValueError: unparsable YAML, a section that is not one of :data:`PROFILE_SECTIONS`, or a non-mapping section.
+    """
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    from geoloc.config import config_dir
+
+    shipped = config_dir() / "profiles"
+    path = Path(name_or_path)
+    if not path.is_file() and path.suffix == "" and len(path.parts) == 1:
+        path = shipped / f"{name_or_path}.yaml"
+    if not path.is_file():
+        names = sorted(p.stem for p in shipped.glob("*.yaml"))
+        raise FileNotFoundError(f"profile {name_or_path!r}: no such file or shipped profile (shipped: {names})")
+    try:
+        data = OmegaConf.to_container(OmegaConf.load(path)) or {}
+    except Exception as e:  # yaml errors come in several types
+        raise ValueError(f"{path}: cannot parse YAML: {e}") from e
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{path}: expected a mapping of sections {list(PROFILE_SECTIONS)}")
+    overrides: dict[str, tuple[str, ...]] = {}
+    for section, body in data.items():
+        if section not in PROFILE_SECTIONS:
+            raise ValueError(f"{path}: unknown section {section!r}; expected some of {list(PROFILE_SECTIONS)}")
+        if body is not None and not isinstance(body, Mapping):
+            raise ValueError(f"{path}: section {section!r} must be a mapping of keys")
+        try:
+            overrides[section] = tuple(_dotlist(body or {}))
+        except ValueError as e:
+            raise ValueError(f"{path}: section {section!r}: {e}") from e
+    return Profile(str(path), overrides)
+
+
+@dataclass(frozen=True)
+class RunConfigs:
+    """Every config of a run.
+
+    Attributes:
+        estimators: estimator name -> its config object.
+        start: the initial state's settings.
+        metrics: the evaluation's settings.
+        measurements: what is changed in the drive's measurements.
+        profile: the profile's file, or None.
+    """
+
+    estimators: Mapping[str, object]
+    start: StartConfig
+    metrics: MetricsConfig
+    measurements: MeasurementConfig
+    profile: str | None = None
+
+
+def load_run_configs(
+    names: Sequence[str],
+    overrides: Sequence[str] = (),
+    profile: str | Profile | None = None,
+    files: Mapping[str, str] | None = None,
+    default: str | None = None,
+) -> RunConfigs:
+    """The configs of a run: per estimator its file (``files``, default configs/estimators/), then the profile's
+    section, then the command line's overrides (routed by :func:`route_overrides`; ``default`` as there)."""
+    if isinstance(profile, str):
+        profile = load_profile(profile)
+    ov = route_overrides(overrides, names if default is not None else ESTIMATORS, default)
+    pre = (lambda section: list(profile.section(section))) if profile is not None else (lambda section: [])
+    files = files or {}
+    return RunConfigs(
+        estimators={n: load_estimator_config(n, files.get(n), [*pre(n), *ov[n]]) for n in names},
+        start=load_config(StartConfig, None, [*pre("start"), *ov["start"]]),
+        metrics=load_config(MetricsConfig, None, [*pre("metrics"), *ov["metrics"]]),
+        measurements=load_config(MeasurementConfig, None, [*pre("measurements"), *ov["measurements"]]),
+        profile=None if profile is None else profile.path,
+    )
 
 
 def _schema(name: str):
@@ -154,11 +298,15 @@ class RunInputs:
     warnings: tuple[str, ...] = ()
 
 
-def prepare_inputs(drive: Drive, start: StartConfig | None = None) -> RunInputs:
-    """Validates a drive's IMU and measurements and sets the start (see the module docstring).
+def prepare_inputs(
+    drive: Drive, start: StartConfig | None = None, measurements_cfg: MeasurementConfig | None = None
+) -> RunInputs:
+    """Validates a drive's IMU and measurements, applies ``measurements_cfg`` and sets the start (see the module
+    docstring).
 
     Raises:
-        ValueError: no IMU, no ground truth to start from, or invalid inputs (geoloc.estimation.validate).
+        ValueError: no IMU, no ground truth to start from, invalid inputs (geoloc.estimation.validate), or a
+            non-positive ``position_sigma_m``.
     """
     start = start or StartConfig()
     where = str(drive.root or drive.name)
@@ -184,6 +332,11 @@ def prepare_inputs(drive: Drive, start: StartConfig | None = None) -> RunInputs:
         raise ValueError(f"start.velocity: {start.velocity!r} is not 'truth' or 'unknown'")
     cov0 = np.diag([start.sigma_xy_m**2, start.sigma_xy_m**2, np.deg2rad(start.sigma_yaw_deg) ** 2])
     measurements = tuple(m for m in v.measurements if m.t_s > t0)
+    sigma = None if measurements_cfg is None else measurements_cfg.position_sigma_m
+    if sigma is not None:
+        if not (np.isfinite(sigma) and sigma > 0):
+            raise ValueError(f"measurements.position_sigma_m={sigma!r}: must be positive and finite")
+        measurements = tuple(_with_position_sigma(m, sigma) for m in measurements)
     epochs = gt.t_s[inside[1:]]
     held_out = np.setdiff1d(epochs, [m.t_s for m in measurements])
     if len(held_out) == len(epochs):  # no measurement at a ground-truth epoch: nothing is "held out"
@@ -199,6 +352,14 @@ def prepare_inputs(drive: Drive, start: StartConfig | None = None) -> RunInputs:
         T_body_imu=None if drive.rig is None else drive.rig.T_body_imu,
         warnings=v.warnings,
     )
+
+
+def _with_position_sigma(m: PoseMeasurement, sigma_m: float) -> PoseMeasurement:
+    cov = np.zeros_like(m.cov)
+    cov[0, 0] = cov[1, 1] = sigma_m**2
+    if m.has_yaw:
+        cov[2, 2] = m.cov[2, 2]
+    return PoseMeasurement(m.t_s, m.xy_m, m.yaw_rad, cov, m.source)
 
 
 @dataclass(frozen=True, eq=False)
@@ -305,18 +466,20 @@ def comparison_dict(runs: Sequence[EstimatorRun], context: Mapping | None = None
 
 
 def route_overrides(overrides: Sequence[str], names: Sequence[str], default: str | None = None) -> dict[str, list[str]]:
-    """Routes ``key=value`` overrides by their first key: ``start.``, ``metrics.`` and, with several estimators
+    """Routes ``key=value`` overrides by their first key: ``start.``, ``metrics.``, ``measurements.`` and, with
+    several estimators
     (``default`` None, as in ``compare``), the estimator names (``isam2.isam2.lag_s=10``). With one estimator
     (``default``, as in ``track``/``smooth``) every other override is that estimator's (``isam2.lag_s=10``).
 
     Returns:
-        prefix -> overrides without the prefix (keys ``start``, ``metrics`` and ``names``).
+        prefix -> overrides without the prefix (keys ``start``, ``metrics``, ``measurements`` and ``names``).
 
     Raises:
         ValueError: an override that fits no prefix (``compare``).
     """
-    prefixes = ("start", "metrics") if default is not None else ("start", "metrics", *names)
-    out: dict[str, list[str]] = {p: [] for p in ("start", "metrics", *names)}
+    common = ("start", "metrics", "measurements")
+    prefixes = common if default is not None else (*common, *names)
+    out: dict[str, list[str]] = {p: [] for p in (*common, *names)}
     for item in overrides:
         head, _, rest = item.partition(".")
         if head in prefixes and rest:
@@ -386,11 +549,18 @@ def add_common_arguments(parser) -> None:
     parser.add_argument("--sequence", default=None, help="KITTI-360 sequence (when DRIVE is a KITTI-360 root)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument(
+        "--profile",
+        default=None,
+        metavar="NAME|FILE",
+        help="settings for a kind of drive: configs/profiles/NAME.yaml (e.g. gtsam_kitti) or a YAML file; "
+        "command-line overrides come on top",
+    )
+    parser.add_argument(
         "overrides",
         nargs="*",
         metavar="KEY=VALUE",
-        help="config overrides; start.KEY (initial state, runners._estimators.StartConfig) and metrics.KEY "
-        "(geoloc.metrics.MetricsConfig) too",
+        help="config overrides; start.KEY (initial state, runners._estimators.StartConfig), metrics.KEY "
+        "(geoloc.metrics.MetricsConfig) and measurements.KEY (runners._estimators.MeasurementConfig) too",
     )
     parser.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", dest="set_overrides", help="a config override"
@@ -403,19 +573,13 @@ def overrides_of(args) -> list[str]:
 
 
 def run_drive(
-    drive_path: str,
-    sequence: str | None,
-    names: Sequence[str],
-    configs: Mapping[str, object],
-    start: StartConfig,
-    metrics_cfg: MetricsConfig,
-    progress: bool,
+    drive_path: str, sequence: str | None, cfg: RunConfigs, progress: bool
 ) -> tuple[Drive, RunInputs, list[EstimatorRun]]:
-    """Opens a drive, prepares the inputs once and runs every named estimator on them."""
+    """Opens a drive, prepares the inputs once and runs every estimator of ``cfg`` on them (in its order)."""
     from geoloc.io.drive import open_drive
 
     drive = open_drive(drive_path, sequence)
-    inputs = prepare_inputs(drive, start)
+    inputs = prepare_inputs(drive, cfg.start, cfg.measurements)
     log.info(
         "%s: %d IMU samples, %d measurements, %d epochs from t=%.3f s",
         drive.name,
@@ -425,8 +589,8 @@ def run_drive(
         inputs.t0_s,
     )
     runs: list[EstimatorRun] = []
-    for name in names:
-        runs.extend(run_named(name, inputs, configs[name], metrics_cfg, progress))
+    for name, est_cfg in cfg.estimators.items():
+        runs.extend(run_named(name, inputs, est_cfg, cfg.metrics, progress))
     return drive, inputs, runs
 
 

@@ -3,16 +3,12 @@ iSAM2, batch); prints the table, writes OUT/comparison.json, OUT/<estimator>.tum
 
 from __future__ import annotations
 
-from geoloc.config import load_config
-from geoloc.metrics import MetricsConfig
 from runners._estimators import (
     ESTIMATORS,
-    StartConfig,
     add_common_arguments,
-    load_estimator_config,
+    load_run_configs,
     overrides_of,
     print_tables,
-    route_overrides,
     run_drive,
     write_outputs,
 )
@@ -24,7 +20,9 @@ def register(subparsers) -> None:
         help="every estimator on the same drive, side by side",
         description="Run IMU-only, EKF, iSAM2 (online and smoothed) and batch smoothing on the same inputs. "
         "Overrides are prefixed by the estimator: ekf.KEY=VALUE, isam2.KEY=VALUE, batch.KEY=VALUE, "
-        "imu_only.KEY=VALUE, and start.KEY=VALUE, metrics.KEY=VALUE.",
+        "imu_only.KEY=VALUE, and start.KEY=VALUE, metrics.KEY=VALUE, measurements.KEY=VALUE. Example on the real "
+        "KITTI logs: geoloc convert gtsam-kitti --out runs/kitti --every-n 10 && "
+        "geoloc compare runs/kitti --out runs/kitti/compare --profile gtsam_kitti",
     )
     add_common_arguments(p)
     p.add_argument(
@@ -51,11 +49,9 @@ def run(args) -> int:
         if not sep or name not in ESTIMATORS:
             raise ValueError(f"--config {item!r}: expected NAME=FILE with NAME one of {ESTIMATORS}")
         files[name] = path
-    ov = route_overrides(overrides_of(args), ESTIMATORS)
-    configs = {n: load_estimator_config(n, files.get(n), ov[n]) for n in names}
-    start = load_config(StartConfig, None, ov["start"])
-    metrics_cfg = load_config(MetricsConfig, None, ov["metrics"])
-    drive, inputs, runs = run_drive(args.drive, args.sequence, names, configs, start, metrics_cfg, not args.no_progress)
+    cfg = load_run_configs(names, overrides_of(args), args.profile, files)
+    drive, inputs, runs = run_drive(args.drive, args.sequence, cfg, not args.no_progress)
     print_tables(runs, inputs)
-    write_outputs(args.out, runs, inputs, "comparison.json", {"drive": drive.name, "command": "compare"})
+    context = {"drive": drive.name, "command": "compare", "profile": cfg.profile}
+    write_outputs(args.out, runs, inputs, "comparison.json", context)
     return 0

@@ -3,15 +3,11 @@ OUT/metrics.json and pictures."""
 
 from __future__ import annotations
 
-from geoloc.config import load_config
-from geoloc.metrics import MetricsConfig
 from runners._estimators import (
-    StartConfig,
     add_common_arguments,
-    load_estimator_config,
+    load_run_configs,
     overrides_of,
     print_tables,
-    route_overrides,
     run_drive,
     write_outputs,
 )
@@ -30,13 +26,10 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    ov = route_overrides(overrides_of(args), ["batch"], default="batch")
-    cfg = load_estimator_config("batch", args.config, ov["batch"])
-    start = load_config(StartConfig, None, ov["start"])
-    metrics_cfg = load_config(MetricsConfig, None, ov["metrics"])
-    drive, inputs, runs = run_drive(
-        args.drive, args.sequence, ["batch"], {"batch": cfg}, start, metrics_cfg, not args.no_progress
-    )
+    files = {"batch": args.config} if args.config else {}
+    cfg = load_run_configs(["batch"], overrides_of(args), args.profile, files, default="batch")
+    drive, inputs, runs = run_drive(args.drive, args.sequence, cfg, not args.no_progress)
     print_tables(runs, inputs)
-    write_outputs(args.out, runs, inputs, "metrics.json", {"drive": drive.name, "command": "smooth"})
+    context = {"drive": drive.name, "command": "smooth", "profile": cfg.profile}
+    write_outputs(args.out, runs, inputs, "metrics.json", context)
     return 0

@@ -3,15 +3,11 @@ also the fixed-lag smoothed trajectory). Writes OUT/<row>.tum, OUT/metrics.json 
 
 from __future__ import annotations
 
-from geoloc.config import load_config
-from geoloc.metrics import MetricsConfig
 from runners._estimators import (
-    StartConfig,
     add_common_arguments,
-    load_estimator_config,
+    load_run_configs,
     overrides_of,
     print_tables,
-    route_overrides,
     run_drive,
     write_outputs,
 )
@@ -33,13 +29,11 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    ov = route_overrides(overrides_of(args), [args.estimator], default=args.estimator)
-    cfg = load_estimator_config(args.estimator, args.config, ov[args.estimator])
-    start = load_config(StartConfig, None, ov["start"])
-    metrics_cfg = load_config(MetricsConfig, None, ov["metrics"])
-    drive, inputs, runs = run_drive(
-        args.drive, args.sequence, [args.estimator], {args.estimator: cfg}, start, metrics_cfg, not args.no_progress
-    )
+    name = args.estimator
+    files = {name: args.config} if args.config else {}
+    cfg = load_run_configs([name], overrides_of(args), args.profile, files, default=name)
+    drive, inputs, runs = run_drive(args.drive, args.sequence, cfg, not args.no_progress)
     print_tables(runs, inputs)
-    write_outputs(args.out, runs, inputs, "metrics.json", {"drive": drive.name, "command": "track"})
+    context = {"drive": drive.name, "command": "track", "profile": cfg.profile}
+    write_outputs(args.out, runs, inputs, "metrics.json", context)
     return 0

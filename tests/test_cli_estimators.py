@@ -14,7 +14,14 @@ from geoloc.sim.imu import ImuNoiseConfig, simulate_imu
 from geoloc.sim.measurements import simulate_pose_measurements
 from geoloc.sim.motion import random_drive_motion
 from geoloc.types import Drive, PoseSeries
-from runners._estimators import ROWS, route_overrides
+from runners._estimators import (
+    ROWS,
+    MeasurementConfig,
+    load_profile,
+    load_run_configs,
+    prepare_inputs,
+    route_overrides,
+)
 from runners.cli import main
 
 FAST = ["isam2.isam2.lag_s=2", "batch.batch.covariance=false"]
@@ -114,7 +121,61 @@ def test_route_overrides():
     assert route_overrides(["isam2.isam2.lag_s=3", "start.velocity=unknown"], ["isam2", "ekf"]) == {
         "start": ["velocity=unknown"],
         "metrics": [],
+        "measurements": [],
         "isam2": ["isam2.lag_s=3"],
         "ekf": [],
     }
     assert route_overrides(["isam2.lag_s=3"], ["isam2"], default="isam2")["isam2"] == ["isam2.lag_s=3"]
+
+
+def test_profile_is_applied_and_overrides_come_last(drive_dir, tmp_path):
+    profile = tmp_path / "strict.yaml"
+    # a threshold no estimate meets: every row is "lost"; the profile also carries the fast settings
+    profile.write_text("metrics:\n  lost_threshold_m: 1.0e-4\nbatch:\n  batch:\n    covariance: false\n")
+    out = tmp_path / "p"
+    args = ["compare", str(drive_dir), "--estimators", "ekf,batch", "--out", str(out), "--no-progress"]
+    assert main([*args, "--profile", str(profile)]) == 0
+    result = json.loads((out / "comparison.json").read_text())
+    assert result["profile"] == str(profile)
+    assert [r["tracked"] for r in result["estimators"].values()] == [False, False]
+    tum = read_tum(out / "batch.tum")
+    assert len(tum) == result["estimators"]["batch"]["n_states"]
+    assert main([*args, "--profile", str(profile), "metrics.lost_threshold_m=100"]) == 0
+    result = json.loads((out / "comparison.json").read_text())
+    assert [r["tracked"] for r in result["estimators"].values()] == [True, True]
+    out = tmp_path / "t"
+    assert main(["track", str(drive_dir), "--estimator", "ekf", "--out", str(out), "--profile", str(profile)]) == 0
+    assert json.loads((out / "metrics.json").read_text())["estimators"]["ekf"]["tracked"] is False
+
+
+def test_shipped_gtsam_kitti_profile():
+    cfg = load_run_configs(("ekf", "isam2", "batch"), ["isam2.isam2.lag_s=10"], "gtsam_kitti")
+    assert cfg.profile.endswith("configs/profiles/gtsam_kitti.yaml")
+    assert cfg.measurements.position_sigma_m == 0.1
+    assert cfg.start.velocity == "unknown" and cfg.start.sigma_xy_m == 0.1
+    isam2, batch = cfg.estimators["isam2"], cfg.estimators["batch"]
+    assert isam2.graph.imu.gyro_sigma_radps == 2e-3 and batch.graph.imu.gyro_sigma_radps == 2e-3
+    assert isam2.graph.constraints.nonholonomic is False and batch.batch.nonholonomic_passes == 3
+    assert isam2.isam2.lag_s == 10.0  # the command line beats the profile's 30 s
+    assert cfg.estimators["ekf"] == load_run_configs(("ekf",)).estimators["ekf"]
+
+
+def test_position_sigma_replaces_the_measurement_covariance():
+    d = _sim_drive()
+    inputs = prepare_inputs(d, measurements_cfg=MeasurementConfig(position_sigma_m=0.2))
+    for m, orig in zip(inputs.measurements, [m for m in d.measurements if m.t_s > inputs.t0_s], strict=True):
+        np.testing.assert_allclose(m.cov, np.diag([0.04, 0.04, orig.cov[2, 2]]), rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="position_sigma_m"):
+        prepare_inputs(d, measurements_cfg=MeasurementConfig(position_sigma_m=-1.0))
+
+
+def test_bad_profiles_name_the_file(tmp_path, drive_dir, caplog):
+    with pytest.raises(FileNotFoundError, match="gtsam_kitti"):
+        load_profile("no_such_profile")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("isam3:\n  lag_s: 1\n")
+    with pytest.raises(ValueError, match=r"bad\.yaml.*unknown section 'isam3'"):
+        load_profile(str(bad))
+    bad.write_text("isam2:\n  no_such_key: 1\n")
+    assert main(["compare", str(drive_dir), "--out", str(tmp_path / "o"), "--profile", str(bad)]) == 1
+    assert "no_such_key" in caplog.text

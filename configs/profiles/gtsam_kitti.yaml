@@ -1,0 +1,37 @@
+# The real KITTI IMU (100 Hz) and GPS (1 Hz) logs of the gtsam wheel, as written by `geoloc convert gtsam-kitti`.
+# Read by `geoloc compare|track|smooth DRIVE --profile gtsam_kitti` and by benchmarks/bench_kitti_gps.py (one source
+# of truth). Each section goes on top of the estimator's file in configs/estimators/; command-line overrides (e.g.
+# isam2.isam2.lag_s=10) come last. Reasons for each figure: docs/estimators.md, "Profiles" and benchmark 1.
+measurements:
+  position_sigma_m: 0.1               # the OXTS RT3003's differential figure (the files carry GTSAM's 0.265 m)
+start:
+  velocity: unknown                   # the car moves at the first epoch; 0 +- 10 m/s, as in GTSAM's example
+  sigma_xy_m: 0.1
+  sigma_yaw_deg: 5.0                  # yaw of the first GPS epochs' chord
+metrics: {}
+imu_only: {}
+ekf: {}
+isam2:
+  graph:
+    imu:
+      gyro_sigma_radps: 2.0e-3        # 1.75e-4 (metadata) leaves roll/pitch residuals at 3-5 sigma
+      gyro_bias_rw_sigma_radps: 1.0e-5
+    constraints:
+      z_sigma_m: 1.0                  # the logs' GPS height stays within -1.9..0.7 m; online it runs away without
+      nonholonomic: false             # online, frozen at a heading that 10 s fixes leave degrees off
+      lateral_sigma_mps: 0.3
+      vertical_sigma_mps: 0.3
+  isam2:
+    lag_s: 30.0                       # 1 Hz epochs: 30 states in the window
+batch:
+  graph:
+    imu:
+      gyro_sigma_radps: 2.0e-3
+      gyro_bias_rw_sigma_radps: 1.0e-5
+    constraints:
+      z_sigma_m: 1.0
+      nonholonomic: true              # the IMU is not at the rear axle: loose
+      lateral_sigma_mps: 0.3
+      vertical_sigma_mps: 0.3
+  batch:
+    nonholonomic_passes: 3
