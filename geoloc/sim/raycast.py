@@ -452,6 +452,36 @@ def _ground_hit(ox, oy, oz, dx, dy, dz, tmax, gmeta, gcls, raised, cls_height):
             code = 3 if dy > 0 else 4
 
 
+@njit(cache=True, fastmath=_FM, inline="always")
+def marking_at(x, y, mk_meta, mk_start, mk_items, mk_seg):
+    """Whether (x, y) lies on a lane marking: within half a width of one of the marking segments listed in its
+    cell of the marking grid (butt ends), so marking edges are exact at any distance."""
+    ix = np.int64(math.floor((x - mk_meta[0]) / mk_meta[2]))
+    iy = np.int64(math.floor((y - mk_meta[1]) / mk_meta[2]))
+    nx = np.int64(mk_meta[3])
+    if ix < 0 or iy < 0 or ix >= nx or iy >= np.int64(mk_meta[4]):
+        return False
+    c = iy * nx + ix
+    for k in range(mk_start[c], mk_start[c + 1]):
+        q = mk_items[k]
+        ax = mk_seg[q, 0]
+        ay = mk_seg[q, 1]
+        ux = mk_seg[q, 2] - ax
+        uy = mk_seg[q, 3] - ay
+        ll = ux * ux + uy * uy
+        px = x - ax
+        py = y - ay
+        t = (px * ux + py * uy) / ll if ll > 0.0 else 0.0
+        if t < 0.0 or t > 1.0:
+            continue
+        ex = px - t * ux
+        ey = py - t * uy
+        hw = mk_seg[q, 4]
+        if ex * ex + ey * ey <= hw * hw:
+            return True
+    return False
+
+
 @njit(cache=True, fastmath=_FM, parallel=True)
 def cast_rays(
     origins,
@@ -488,6 +518,10 @@ def cast_rays(
     dyn_rgb2,
     material_table,
     seed,
+    mk_meta,
+    mk_start,
+    mk_items,
+    mk_seg,
     out_t,
     out_p,
     out_n,
@@ -549,6 +583,8 @@ def cast_rays(
             hx = ox + tg * dx
             hy = oy + tg * dy
             hz = oz + tg * dz
+            if cls_height[gc] == 0.0 and marking_at(hx, hy, mk_meta, mk_start, mk_items, mk_seg):
+                gc = np.int64(mk_meta[5])
             out_t[r] = tg
             out_p[r, 0] = hx
             out_p[r, 1] = hy
@@ -713,8 +749,25 @@ def cast_rays(
 
 
 @njit(cache=True, fastmath=_FM, parallel=True)
-def ground_lookup(xy, gmeta, gcls, stripe, cls_height, cls_rgb, cls_noise, seed, out_cls, out_h, out_rgb):
-    """Ground class, height and albedo at points xy (N, 2) (outside the raster: grass at z = 0)."""
+def ground_lookup(
+    xy,
+    gmeta,
+    gcls,
+    stripe,
+    cls_height,
+    cls_rgb,
+    cls_noise,
+    seed,
+    mk_meta,
+    mk_start,
+    mk_items,
+    mk_seg,
+    out_cls,
+    out_h,
+    out_rgb,
+):
+    """Ground class (markings included), height and albedo at points xy (N, 2) (outside the raster: grass at
+    z = 0)."""
     x0 = gmeta[0]
     y0 = gmeta[1]
     res = gmeta[2]
@@ -728,6 +781,8 @@ def ground_lookup(xy, gmeta, gcls, stripe, cls_height, cls_rgb, cls_noise, seed,
         c = 0
         if ix >= 0 and iy >= 0 and ix < w and iy < h:
             c = gcls[iy, ix]
+        if cls_height[c] == 0.0 and marking_at(x, y, mk_meta, mk_start, mk_items, mk_seg):
+            c = np.int64(mk_meta[5])
         out_cls[r] = c
         out_h[r] = cls_height[c]
         tone = ground_tone(x, y, c, cls_noise, seed, gmeta, stripe)

@@ -552,6 +552,8 @@ class World:
         shift = 3
         one = 1 << shift
         for g in self.town.ground:
+            if g.cls == GroundClass.MARKING and g.width_m > 0:
+                continue  # lane markings are exact segments (see _index_markings), not raster cells
             # cv2 puts pixel centres at integer coordinates (cell i spans [x0 + i res, x0 + (i + 1) res)) and fills
             # the pixels whose centres lie on or inside a polygon: shrink outlines by half a pixel
             px = (g.points_m - [self._gx0, self._gy0]) / res - 0.5
@@ -580,6 +582,27 @@ class World:
         # blocks of the raster that contain raised cells (the ray walk jumps over the others)
         self._raised = rc.raised_blocks(img, (self.cls_height > 0).astype(np.uint8), rc.BLOCK_GROUND)
         self._gmeta = np.array([self._gx0, self._gy0, res, w, h, CURB_HEIGHT_M, sres, sw, sh], np.float64)
+        self._index_markings()
+
+    def _index_markings(self, cell_m: float = 2.0) -> None:
+        """The lane markings as segments (a, b, half width) listed in a grid of ``cell_m`` cells."""
+        segs = []
+        for g in self.town.ground:
+            if g.cls == GroundClass.MARKING and g.width_m > 0:
+                p = g.points_m
+                segs.append(np.column_stack([p[:-1], p[1:], np.full(len(p) - 1, 0.5 * g.width_m)]))
+        seg = np.vstack(segs) if segs else np.zeros((0, 5))
+        seg = seg[np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]) > 1e-6]
+        nx = int(math.ceil(self._gmeta[3] * self._gmeta[2] / cell_m))
+        ny = int(math.ceil(self._gmeta[4] * self._gmeta[2] / cell_m))
+        lo = np.minimum(seg[:, 0:2], seg[:, 2:4]) - seg[:, 4:5]
+        hi = np.maximum(seg[:, 0:2], seg[:, 2:4]) + seg[:, 4:5]
+        origin = np.array([self._gx0, self._gy0])
+        i0 = np.clip(np.floor((lo - origin) / cell_m).astype(np.int64), 0, [nx - 1, ny - 1])
+        i1 = np.clip(np.floor((hi - origin) / cell_m).astype(np.int64), 0, [nx - 1, ny - 1])
+        self._mk_start, self._mk_items = _csr_cells(i0, i1, nx, ny)
+        self._mk_seg = np.ascontiguousarray(seg, np.float64)
+        self._mk_meta = np.array([self._gx0, self._gy0, cell_m, nx, ny, GroundClass.MARKING], np.float64)
 
     def _make_parked(self, rng: np.random.Generator) -> Vehicles:
         slots = self.town.parking_slots
@@ -735,19 +758,9 @@ class World:
         i1 = np.clip(np.floor((bbox[:, 2] - x0) / cs).astype(np.int64), 0, nx - 1)
         j0 = np.clip(np.floor((bbox[:, 1] - y0) / cs).astype(np.int64), 0, ny - 1)
         j1 = np.clip(np.floor((bbox[:, 3] - y0) / cs).astype(np.int64), 0, ny - 1)
-        cells, items = [], []
-        for p in range(len(bbox)):
-            jj, ii = np.mgrid[j0[p] : j1[p] + 1, i0[p] : i1[p] + 1]
-            c = (jj * nx + ii).ravel()
-            cells.append(c)
-            items.append(np.full(len(c), p, np.int32))
-        cells_a = np.concatenate(cells) if cells else np.zeros(0, np.int64)
-        items_a = np.concatenate(items) if items else np.zeros(0, np.int32)
-        order = np.argsort(cells_a, kind="stable")
-        cells_a, items_a = cells_a[order], items_a[order]
-        counts = np.bincount(cells_a, minlength=nx * ny)
-        self._cell_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        self._cell_items = items_a.astype(np.int32)
+        self._cell_start, self._cell_items = _csr_cells(np.column_stack([i0, j0]), np.column_stack([i1, j1]), nx, ny)
+        cells_a = np.repeat(np.arange(nx * ny), np.diff(self._cell_start))
+        items_a = self._cell_items
         ztop = np.zeros(nx * ny, np.float64)
         if len(cells_a):
             np.maximum.at(ztop, cells_a, bbox[items_a, 4])
@@ -883,6 +896,10 @@ class World:
             *dyn,
             self._material_table,
             self._noise_seed,
+            self._mk_meta,
+            self._mk_start,
+            self._mk_items,
+            self._mk_seg,
             out_t,
             out_p,
             out_n,
@@ -928,11 +945,36 @@ class World:
             self.cls_rgb,
             self.cls_noise,
             self._noise_seed,
+            self._mk_meta,
+            self._mk_start,
+            self._mk_items,
+            self._mk_seg,
             cls_,
             h,
             rgb,
         )
         return cls_, h, rgb
+
+
+def _csr_cells(i0: np.ndarray, i1: np.ndarray, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cell lists of items covering inclusive cell rectangles.
+
+    Args:
+        i0, i1: (P, 2) first and last cell (column, row) of each item.
+        nx, ny: grid size.
+
+    Returns:
+        start (nx * ny + 1,) int64 and items int32: cell c (= row * nx + column) lists
+        ``items[start[c]:start[c + 1]]`` in increasing item order.
+    """
+    wx = i1[:, 0] - i0[:, 0] + 1
+    count = wx * (i1[:, 1] - i0[:, 1] + 1)
+    items_a = np.repeat(np.arange(len(i0)), count)
+    k = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)  # index within the item's cells
+    cells_a = (i0[items_a, 1] + k // wx[items_a]) * nx + i0[items_a, 0] + k % wx[items_a]
+    order = np.argsort(cells_a, kind="stable")
+    counts = np.bincount(cells_a[order], minlength=nx * ny)
+    return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), items_a[order].astype(np.int32)
 
 
 _EMPTY_DYNAMIC = (
