@@ -586,6 +586,7 @@ def generate_town(seed: int, config: TownConfig | str = "suburban") -> Town:
 
 
 def _make_roads(cfg: TownConfig, rng: np.random.Generator, half: float) -> RoadGraph:
+    """A jittered grid of intersections; grid edges dropped at random while connected; curved (Bezier) roads."""
     sp = cfg.block_spacing_m
     n = int(math.ceil(2 * half / sp)) + 1
     ticks = (np.arange(n) - (n - 1) / 2) * sp
@@ -689,6 +690,7 @@ def _node_radius(roads: RoadGraph) -> np.ndarray:
 
 
 def _road_ground(cfg: TownConfig, rng: np.random.Generator, roads: RoadGraph) -> list[GroundFeature]:
+    """Sidewalks, curbs (or verges), asphalt, repairs, lane markings, crosswalks and stop lines of every road."""
     out: list[GroundFeature] = []
     node_r = _node_radius(roads)
     degree = np.zeros(len(roads.nodes_m), int)
@@ -798,6 +800,8 @@ def _make_fields(
 
 
 def _place_along_roads(cfg, rng, roads: RoadGraph, occ_build: _Occupancy, occ_road: _Occupancy):
+    """Plots along both sides of every road: buildings (with hedges, garden trees, second rows) or parking lots;
+    street trees and kerbside parking slots. Returns (buildings, hedges, trees, lot features, slots)."""
     buildings: list[Building] = []
     hedges: list[Hedge] = []
     trees: list[Tree] = []
@@ -887,6 +891,8 @@ def _place_along_roads(cfg, rng, roads: RoadGraph, occ_build: _Occupancy, occ_ro
 
 
 def _parking_lot(center, front, depth, yaw, nrm, slots) -> list[GroundFeature]:
+    """A parking lot facing the road (``nrm`` points away from it): asphalt and two rows of stalls (appended to
+    ``slots``)."""
     poly = _rect_corners(center, np.array([front, depth]), yaw)
     out = [GroundFeature(GroundClass.PARKING, poly, 0.0, LAYER_SIDEWALK)]
     t = np.array([math.cos(yaw), math.sin(yaw)])
@@ -904,6 +910,7 @@ def _parking_lot(center, front, depth, yaw, nrm, slots) -> list[GroundFeature]:
 
 
 def _building(cfg: TownConfig, rng: np.random.Generator, center, size, yaw) -> Building:
+    """A building on a footprint: height, roof shape and rise, colours and window pattern drawn from the style."""
     lo, hi = cfg.building_height_min_m, cfg.building_height_max_m
     gabled = rng.random() < cfg.gabled_prob and size[1] < 16.0
     total = lo + (hi - lo) * float(rng.beta(1.6, 2.6))
@@ -935,6 +942,7 @@ def _building(cfg: TownConfig, rng: np.random.Generator, center, size, yaw) -> B
 
 
 def _tree(rng: np.random.Generator, xy, street: bool) -> Tree:
+    """A tree at xy: street trees are deciduous with a high crown; others vary more and may be conifers."""
     conifer = (not street) and rng.random() < 0.2
     r = float(rng.uniform(1.8, 3.5) if street else rng.uniform(1.5, 5.0))
     if conifer:
@@ -967,6 +975,7 @@ def _hedge_box(h: Hedge) -> np.ndarray:
 
 
 def _park_trees(cfg, rng, bounds, occ_build: _Occupancy, occ_field: _Occupancy) -> list[Tree]:
+    """Trees in clumps on free ground (not on buildings, roads or crop fields)."""
     area_ha = (bounds[2] - bounds[0]) * (bounds[3] - bounds[1]) / 1e4
     n = int(rng.poisson(cfg.park_tree_density_per_ha * area_ha))
     out = []

@@ -511,6 +511,7 @@ class World:
         return self.town.bounds_m
 
     def _build_ground_tables(self, rng: np.random.Generator) -> None:
+        """Per ground class: the epoch's colour, height, material, reflectance, texture and crop-row contrast."""
         n = len(GroundClass)
         pal = dict(_SUMMER)
         pal.update(_SEASON_GROUND[self.season])
@@ -533,6 +534,7 @@ class World:
         self.cls_noise[GroundClass.FIELD_SOIL, 1] = 0.18
 
     def _rasterise_ground(self) -> None:
+        """The ground class raster (cv2, in draw order), crop-row directions, raised blocks and the marking grid."""
         cfg = self.config
         x0, y0, x1, y1 = self.town.bounds_m
         m = cfg.margin_m
@@ -605,6 +607,7 @@ class World:
         self._mk_meta = np.array([self._gx0, self._gy0, cell_m, nx, ny, GroundClass.MARKING], np.float64)
 
     def _make_parked(self, rng: np.random.Generator) -> Vehicles:
+        """The epoch's parked cars: a random subset of the parking slots, each with its own size and paint."""
         slots = self.town.parking_slots
         occ = self.town.config.parked_occupancy
         take = rng.random(len(slots.yaw_rad)) < occ
@@ -616,6 +619,7 @@ class World:
         return Vehicles(slots.xy_m[take] + jitter, yaw, size, rgb)
 
     def _make_moving(self, rng: np.random.Generator) -> MovingVehicles:
+        """The epoch's traffic: closed lane paths, phases and speeds."""
         roads = self.town.roads
         x0, y0, x1, y1 = self.town.bounds_m
         n = int(round(self.town.config.moving_vehicles_per_km2 * (x1 - x0) * (y1 - y0) / 1e6))
@@ -630,6 +634,7 @@ class World:
         return MovingVehicles(tuple(paths), np.array(s0), np.array(speed), size, rgb)
 
     def _build_objects(self, rng: np.random.Generator) -> None:
+        """Primitives of buildings, trees (with the season), hedges and parked cars, and their grid."""
         pb = _PrimBuilder()
         wall_refl = REFLECTANCE[Material.BUILDING_WALL]
         for b in self.town.buildings:
@@ -750,6 +755,7 @@ class World:
         )
 
     def _build_grid(self, bbox: np.ndarray) -> None:
+        """Cell lists of the primitives (by bounding box), cell and block top heights, the grid's extent."""
         cs = self.config.grid_cell_m
         x0, y0 = self._gx0, self._gy0
         nx = int(math.ceil(self._gmeta[3] * self._gmeta[2] / cs))
