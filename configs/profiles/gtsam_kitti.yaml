@@ -18,8 +18,9 @@ isam2:
       gyro_bias_rw_sigma_radps: 1.0e-5
     constraints:
       z_sigma_m: 1.0                  # the logs' GPS height stays within -1.9..0.7 m; online it runs away without
-      nonholonomic: false             # online, frozen at a heading that 10 s fixes leave degrees off
-      lateral_sigma_mps: 0.3
+      roll_pitch_sigma_rad: 0.02      # city roads: body z within about 1 deg of up; bounds gravity's leak online
+      nonholonomic: true              # frozen at the predicted heading, which 10 s fixes leave degrees off:
+      lateral_sigma_mps: 0.5          # loose (10 m/s x 3 deg)
       vertical_sigma_mps: 0.3
   isam2:
     lag_s: 30.0                       # 1 Hz epochs: 30 states in the window
