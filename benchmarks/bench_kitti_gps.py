@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_run_configs(ESTIMATORS, args.overrides, args.profile)
     # the drive as `geoloc convert gtsam-kitti --every-n 10` writes it (GTSAM's GPS sigma; the profile sets 0.1 m)
     drive = gtsam_kitti_drive(every_n=EVERY_N)
-    inputs = prepare_inputs(drive, cfg.start, cfg.measurements)
+    inputs = prepare_inputs(drive, cfg.start, cfg.measurements, cfg.validation)
     runs = []
     for name, est_cfg in cfg.estimators.items():
         runs.extend(run_named(name, inputs, est_cfg, cfg.metrics, progress=True))

@@ -14,10 +14,10 @@ Initial state: the ground truth's pose at the start (its first epoch inside the 
 :class:`StartConfig`; the initial velocity is the ground truth's finite difference or unknown (by config).
 
 Profiles: one YAML file per kind of drive (``configs/profiles/<name>.yaml``, or any file) with the sections
-``start``, ``metrics``, ``measurements`` and one per estimator (``imu_only``, ``ekf``, ``isam2``, ``batch``); each
-section is applied on top of the estimator's file in configs/estimators/, the command line's overrides last
-(:func:`load_profile`, :func:`load_run_configs`). ``geoloc compare|track|smooth --profile NAME`` and the
-benchmarks read the same files.
+``start``, ``metrics``, ``measurements``, ``validation`` and one per estimator (``imu_only``, ``ekf``, ``isam2``,
+``batch``); each section is applied on top of the estimator's file in configs/estimators/, the command line's
+overrides last (:func:`load_profile`, :func:`load_run_configs`). ``geoloc compare|track|smooth --profile NAME``
+and the benchmarks read the same files.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ import numpy as np
 
 from geoloc.config import load_config
 from geoloc.estimation.interface import Estimator, InitialState, Trajectory, run_estimator
-from geoloc.estimation.validate import validate_inputs
+from geoloc.estimation.validate import ValidationConfig, validate_inputs
 from geoloc.metrics import MetricsConfig, TrajectoryMetrics, evaluate_trajectory
 from geoloc.types import Drive, ImuSamples, PoseMeasurement, PoseSeries
 
@@ -74,7 +74,7 @@ CONFIG_FILES = {
     "batch": "estimators/batch.yaml",
 }
 #: the sections of a profile (configs/profiles/*.yaml)
-PROFILE_SECTIONS = ("start", "metrics", "measurements", *ESTIMATORS)
+PROFILE_SECTIONS = ("start", "metrics", "measurements", "validation", *ESTIMATORS)
 TABLE_KEYS = ("ape_mean_m", "ape_rmse_m", "ape_median_m", "ape_max_m", "yaw_mean_deg", "tracked")
 
 
@@ -195,6 +195,7 @@ class RunConfigs:
         start: the initial state's settings.
         metrics: the evaluation's settings.
         measurements: what is changed in the drive's measurements.
+        validation: the input checks' policy (geoloc.estimation.validate).
         profile: the profile's file, or None.
     """
 
@@ -202,6 +203,7 @@ class RunConfigs:
     start: StartConfig
     metrics: MetricsConfig
     measurements: MeasurementConfig
+    validation: ValidationConfig = field(default_factory=ValidationConfig)
     profile: str | None = None
 
 
@@ -224,6 +226,7 @@ def load_run_configs(
         start=load_config(StartConfig, None, [*pre("start"), *ov["start"]]),
         metrics=load_config(MetricsConfig, None, [*pre("metrics"), *ov["metrics"]]),
         measurements=load_config(MeasurementConfig, None, [*pre("measurements"), *ov["measurements"]]),
+        validation=load_config(ValidationConfig, None, [*pre("validation"), *ov["validation"]]),
         profile=None if profile is None else profile.path,
     )
 
@@ -299,10 +302,13 @@ class RunInputs:
 
 
 def prepare_inputs(
-    drive: Drive, start: StartConfig | None = None, measurements_cfg: MeasurementConfig | None = None
+    drive: Drive,
+    start: StartConfig | None = None,
+    measurements_cfg: MeasurementConfig | None = None,
+    validation: ValidationConfig | None = None,
 ) -> RunInputs:
-    """Validates a drive's IMU and measurements, applies ``measurements_cfg`` and sets the start (see the module
-    docstring).
+    """Validates a drive's IMU and measurements (policy ``validation``), applies ``measurements_cfg`` and sets the
+    start (see the module docstring).
 
     Raises:
         ValueError: no IMU, no ground truth to start from, invalid inputs (geoloc.estimation.validate), or a
@@ -314,7 +320,7 @@ def prepare_inputs(
         raise ValueError(f"{where}: the drive has no IMU samples")
     if drive.ground_truth is None or len(drive.ground_truth) == 0:
         raise ValueError(f"{where}: the drive has no ground truth to take the initial state from")
-    v = validate_inputs(drive.imu, drive.measurements, source=where)
+    v = validate_inputs(drive.imu, drive.measurements, validation, source=where)
     gt = drive.ground_truth
     inside = np.flatnonzero((gt.t_s >= v.imu.t_s[0]) & (gt.t_s <= v.imu.t_s[-1]))
     if len(inside) < 2:
@@ -466,18 +472,19 @@ def comparison_dict(runs: Sequence[EstimatorRun], context: Mapping | None = None
 
 
 def route_overrides(overrides: Sequence[str], names: Sequence[str], default: str | None = None) -> dict[str, list[str]]:
-    """Routes ``key=value`` overrides by their first key: ``start.``, ``metrics.``, ``measurements.`` and, with
-    several estimators
+    """Routes ``key=value`` overrides by their first key: ``start.``, ``metrics.``, ``measurements.``,
+    ``validation.`` and, with several estimators
     (``default`` None, as in ``compare``), the estimator names (``isam2.isam2.lag_s=10``). With one estimator
     (``default``, as in ``track``/``smooth``) every other override is that estimator's (``isam2.lag_s=10``).
 
     Returns:
-        prefix -> overrides without the prefix (keys ``start``, ``metrics``, ``measurements`` and ``names``).
+        prefix -> overrides without the prefix (keys ``start``, ``metrics``, ``measurements``, ``validation`` and
+        ``names``).
 
     Raises:
         ValueError: an override that fits no prefix (``compare``).
     """
-    common = ("start", "metrics", "measurements")
+    common = ("start", "metrics", "measurements", "validation")
     prefixes = common if default is not None else (*common, *names)
     out: dict[str, list[str]] = {p: [] for p in (*common, *names)}
     for item in overrides:
@@ -560,7 +567,8 @@ def add_common_arguments(parser) -> None:
         nargs="*",
         metavar="KEY=VALUE",
         help="config overrides; start.KEY (initial state, runners._estimators.StartConfig), metrics.KEY "
-        "(geoloc.metrics.MetricsConfig) and measurements.KEY (runners._estimators.MeasurementConfig) too",
+        "(geoloc.metrics.MetricsConfig), measurements.KEY (runners._estimators.MeasurementConfig) and "
+        "validation.KEY (geoloc.estimation.validate.ValidationConfig) too",
     )
     parser.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", dest="set_overrides", help="a config override"
@@ -579,7 +587,7 @@ def run_drive(
     from geoloc.io.drive import open_drive
 
     drive = open_drive(drive_path, sequence)
-    inputs = prepare_inputs(drive, cfg.start, cfg.measurements)
+    inputs = prepare_inputs(drive, cfg.start, cfg.measurements, cfg.validation)
     log.info(
         "%s: %d IMU samples, %d measurements, %d epochs from t=%.3f s",
         drive.name,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from functools import lru_cache
 
 import numpy as np
@@ -122,6 +123,7 @@ def test_route_overrides():
         "start": ["velocity=unknown"],
         "metrics": [],
         "measurements": [],
+        "validation": [],
         "isam2": ["isam2.lag_s=3"],
         "ekf": [],
     }
@@ -155,7 +157,8 @@ def test_shipped_gtsam_kitti_profile():
     assert cfg.start.velocity == "unknown" and cfg.start.sigma_xy_m == 0.1
     isam2, batch = cfg.estimators["isam2"], cfg.estimators["batch"]
     assert isam2.graph.imu.gyro_sigma_radps == 2e-3 and batch.graph.imu.gyro_sigma_radps == 2e-3
-    assert isam2.graph.constraints.nonholonomic is False and batch.batch.nonholonomic_passes == 3
+    assert isam2.graph.constraints.lateral_sigma_mps == 0.5 and isam2.graph.constraints.roll_pitch_sigma_rad == 0.02
+    assert batch.graph.constraints.lateral_sigma_mps == 0.3 and batch.batch.nonholonomic_passes == 3
     assert isam2.isam2.lag_s == 10.0  # the command line beats the profile's 30 s
     assert cfg.estimators["ekf"] == load_run_configs(("ekf",)).estimators["ekf"]
 
@@ -179,3 +182,49 @@ def test_bad_profiles_name_the_file(tmp_path, drive_dir, caplog):
     bad.write_text("isam2:\n  no_such_key: 1\n")
     assert main(["compare", str(drive_dir), "--out", str(tmp_path / "o"), "--profile", str(bad)]) == 1
     assert "no_such_key" in caplog.text
+
+
+def _defective_drive(tmp_path, name: str, csv_name: str, edit) -> str:
+    folder = tmp_path / name
+    write_generic_drive(folder, _sim_drive())
+    path = folder / csv_name
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(edit(lines)) + "\n")
+    return str(folder)
+
+
+def _set_cell(lines: list[str], row: int, col: int, value: str) -> list[str]:
+    cells = lines[row].split(",")
+    cells[col] = value
+    return [*lines[:row], ",".join(cells), *lines[row + 1 :]]
+
+
+@pytest.mark.parametrize(
+    ("csv_name", "edit", "expected"),
+    [
+        ("imu.csv", lambda ls: [*ls[:100], ls[101], ls[100], *ls[102:]], r"imu\.csv, line 102: t_s goes backwards"),
+        (
+            "imu.csv",
+            lambda ls: _set_cell(ls, 200, 2, "nan"),
+            r"imu\.csv, line 201: column ay_mps2: 'nan' is not finite",
+        ),
+        ("measurements.csv", lambda ls: _set_cell(ls, 3, 1, "nan"), r"measurements\.csv, line 4: column x_m"),
+    ],
+    ids=["unsorted_imu", "nan_imu", "nan_measurement"],
+)
+def test_defective_drive_files_name_file_line_and_field(tmp_path, caplog, csv_name, edit, expected):
+    folder = _defective_drive(tmp_path, "bad", csv_name, edit)
+    assert main(["compare", folder, "--estimators", "ekf", "--out", str(tmp_path / "o"), "--no-progress"]) == 1
+    assert re.search(expected, caplog.text), caplog.text
+
+
+def test_imu_gap_is_bridged_or_refused_by_policy(tmp_path, caplog):
+    # 1 s of IMU removed (100 Hz): a gap over validation.max_imu_gap_s = 0.5 s
+    folder = _defective_drive(tmp_path, "gap", "imu.csv", lambda ls: [*ls[:800], *ls[900:]])
+    out = str(tmp_path / "o")
+    assert main(["track", folder, "--estimator", "ekf", "--out", out, "--no-progress"]) == 0
+    assert re.search(r"gap \(IMU\): 1 IMU gap\(s\) over 0\.5 s.*bridges them", caplog.text)
+    assert json.loads((tmp_path / "o" / "metrics.json").read_text())["estimators"]["ekf"]["stats"]["gaps"] == 1
+    caplog.clear()
+    assert main(["track", folder, "--estimator", "ekf", "--out", out, "validation.imu_gap_policy=error"]) == 1
+    assert "gap (IMU): 1 IMU gap(s) over 0.5 s" in caplog.text and "bridges" not in caplog.text

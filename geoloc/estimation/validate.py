@@ -154,8 +154,8 @@ def validate_inputs(
     if gaps:
         longest = max(gaps, key=lambda g: g[1] - g[0])
         msg = (
-            f"{source}: {len(gaps)} IMU gap(s) over {cfg.max_imu_gap_s} s, the longest {longest[1] - longest[0]:.3f} s "
-            f"from {longest[0]:.3f} s"
+            f"{source} (IMU): {len(gaps)} IMU gap(s) over {cfg.max_imu_gap_s} s, the longest "
+            f"{longest[1] - longest[0]:.3f} s from {longest[0]:.3f} s"
         )
         if cfg.imu_gap_policy == "error":
             raise InputError(msg)
@@ -165,8 +165,8 @@ def validate_inputs(
     kept = tuple(m for m in measurements if imu.t_s[0] <= m.t_s <= imu.t_s[-1])
     if before or after:
         warnings.append(
-            f"{source}: dropped {before + after} of {len(t_m)} measurement(s) outside the IMU's time span "
-            f"[{imu.t_s[0]:.3f}, {imu.t_s[-1]:.3f}] s ({before} before, {after} after)"
+            f"{source} (measurements): dropped {before + after} of {len(t_m)} measurement(s) outside the IMU's time "
+            f"span [{imu.t_s[0]:.3f}, {imu.t_s[-1]:.3f}] s ({before} before, {after} after)"
         )
     for w in warnings:
         log.warning(w)
