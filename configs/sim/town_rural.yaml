@@ -35,6 +35,7 @@ street_tree_prob: 0.0
 garden_tree_prob: 0.6
 park_tree_density_per_ha: 3.0
 hedge_prob: 0.3
+driveway_prob: 0.5
 field_fraction: 0.8
 field_size_min_m: 50.0
 field_size_max_m: 150.0

@@ -33,6 +33,7 @@ street_tree_prob: 0.5
 garden_tree_prob: 0.7
 park_tree_density_per_ha: 5.0
 hedge_prob: 0.55
+driveway_prob: 0.6
 field_fraction: 0.0
 parked_occupancy: 0.5
 moving_vehicles_per_km2: 30.0

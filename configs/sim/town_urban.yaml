@@ -35,6 +35,7 @@ street_tree_prob: 0.5
 garden_tree_prob: 0.1
 park_tree_density_per_ha: 2.0
 hedge_prob: 0.05
+driveway_prob: 0.0
 field_fraction: 0.0
 parked_occupancy: 0.75
 moving_vehicles_per_km2: 80.0

@@ -49,7 +49,7 @@ __all__ = [
 ]
 
 #: Bumped whenever the same (seed, config) would produce a different town.
-GENERATOR_VERSION = "town-1"
+GENERATOR_VERSION = "town-2"
 STYLES = ("urban", "suburban", "rural")
 
 
@@ -102,6 +102,7 @@ class TownConfig:
     garden_tree_prob: float = 0.6
     park_tree_density_per_ha: float = 6.0
     hedge_prob: float = 0.5
+    driveway_prob: float = 0.0
     # ground
     field_fraction: float = 0.0
     field_size_min_m: float = 50.0
@@ -155,6 +156,7 @@ class GroundClass(IntEnum):
     PARKING = 10
     GRAVEL = 11
     DRY_GRASS = 12
+    PAVING = 13
 
 
 #: Draw layers of ground features (lower first).
@@ -869,7 +871,14 @@ def _place_along_roads(cfg, rng, roads: RoadGraph, occ_build: _Occupancy, occ_ro
                     depth = size[1]
                     occ_build.fill(b.footprint_m())
                     buildings.append(b)
-                    if setback > 2.5 and rng.random() < cfg.hedge_prob:
+                    if setback > 5.5 and rng.random() < cfg.driveway_prob:
+                        # a paved driveway from the sidewalk to the house, beside it a parking slot
+                        along = rng.choice([-1.0, 1.0]) * (0.5 * size[0] - 2.0)
+                        mid = p + t * along + nrm * (base + 0.5 * setback)
+                        drive = _rect_corners(mid, np.array([setback, 3.0]), yaw + 0.5 * math.pi)
+                        lots.append(GroundFeature(GroundClass.PAVING, drive, 0.0, LAYER_SIDEWALK))
+                        slots.append((mid, math.atan2(nrm[1], nrm[0]), True))
+                    elif setback > 2.5 and rng.random() < cfg.hedge_prob:
                         hp = p + nrm * (base + 0.8)
                         a, bb = hp - t * 0.5 * (front + gap - 1.0), hp + t * 0.5 * (front + gap - 1.0)
                         hedge_line = np.stack([a, bb])

@@ -90,6 +90,7 @@ REFLECTANCE = {
 }
 
 _CLASS_MATERIAL = {
+    GroundClass.PAVING: Material.SIDEWALK,
     GroundClass.GRASS: Material.GRASS,
     GroundClass.DRY_GRASS: Material.GRASS,
     GroundClass.FIELD_WHEAT: Material.FIELD,
@@ -105,6 +106,7 @@ _CLASS_MATERIAL = {
     GroundClass.GRAVEL: Material.GRAVEL,
 }
 _CLASS_NOISE = {  # relative brightness variation of the ground texture
+    GroundClass.PAVING: 0.1,
     GroundClass.GRASS: 0.22,
     GroundClass.DRY_GRASS: 0.2,
     GroundClass.FIELD_WHEAT: 0.12,
@@ -124,6 +126,7 @@ CURB_HEIGHT_M = 0.15
 
 # Season palettes: linear RGB of ground classes; "summer" is the drive's season.
 _SUMMER = {
+    GroundClass.PAVING: (0.52, 0.50, 0.47),
     GroundClass.GRASS: (0.20, 0.33, 0.12),
     GroundClass.DRY_GRASS: (0.42, 0.40, 0.24),
     GroundClass.FIELD_WHEAT: (0.58, 0.49, 0.26),
@@ -181,7 +184,7 @@ _GLASS_RGB = (0.09, 0.11, 0.13)
 
 @dataclass(frozen=True, eq=False)
 class RayHits:
-    """Nearest hits of a batch of rays (arrays are read-only views of the kernel's output).
+    """Nearest hits of a batch of rays (fresh arrays, owned by the caller).
 
     Attributes:
         range_m: (N,) float64 distance along the ray; ``np.inf`` where nothing was hit within the range.
