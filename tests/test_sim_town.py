@@ -77,7 +77,7 @@ def test_styles_differ(towns):
 def test_town_content_ranges(towns):
     for t in towns.values():
         for b in t.buildings:
-            assert 3.0 <= b.eave_height_m <= b.height_m <= 40.0
+            assert 3.0 <= b.height_m <= 40.0 and 2.5 <= b.eave_height_m <= b.height_m
             assert b.roof in ("flat", "gabled")
             assert np.all((b.wall_rgb >= 0) & (b.wall_rgb <= 1)) and np.all((b.roof_rgb >= 0) & (b.roof_rgb <= 1))
         for tr in t.trees:

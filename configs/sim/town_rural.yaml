@@ -30,6 +30,7 @@ building_height_max_m: 10.0
 gabled_prob: 0.9
 second_row_prob: 0.4
 parking_lot_prob: 0.01
+street_light_spacing_m: 0.0
 street_tree_spacing_m: 0.0
 street_tree_prob: 0.0
 garden_tree_prob: 0.6

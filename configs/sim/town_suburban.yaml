@@ -28,6 +28,7 @@ building_height_max_m: 11.0
 gabled_prob: 0.85
 second_row_prob: 0.3
 parking_lot_prob: 0.03
+street_light_spacing_m: 40.0
 street_tree_spacing_m: 18.0
 street_tree_prob: 0.5
 garden_tree_prob: 0.7

@@ -30,6 +30,7 @@ gabled_prob: 0.15
 floor_height_m: 3.2
 second_row_prob: 0.45
 parking_lot_prob: 0.05
+street_light_spacing_m: 30.0
 street_tree_spacing_m: 14.0
 street_tree_prob: 0.5
 garden_tree_prob: 0.1

@@ -97,6 +97,7 @@ class TownConfig:
     second_row_prob: float = 0.3
     parking_lot_prob: float = 0.04
     # vegetation
+    street_light_spacing_m: float = 35.0
     street_tree_spacing_m: float = 16.0
     street_tree_prob: float = 0.6
     garden_tree_prob: float = 0.6
@@ -272,6 +273,9 @@ class Building:
         floor_height_m: storey height (facade window rows).
         window_w_m, window_h_m, window_spacing_m: facade window pattern.
         shopfront: the ground floor has large shop windows.
+        roof_boxes_m: (K, 6) structures on the roof (plant rooms and vents on flat roofs, chimneys on gabled
+            ones): centre u along ``yaw_rad`` and v across it relative to ``center_m``, length, width, z bottom and
+            z top.
     """
 
     center_m: np.ndarray
@@ -287,6 +291,7 @@ class Building:
     window_h_m: float
     window_spacing_m: float
     shopfront: bool
+    roof_boxes_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
 
     def footprint_m(self) -> np.ndarray:
         """Corners of the footprint, (4, 2), counter-clockwise."""
@@ -356,6 +361,7 @@ class Town:
         anchor: geographic anchor of the world frame's origin (the town's centre).
         bounds_m: (xmin, ymin, xmax, ymax) of the town area.
         roads, ground, buildings, trees, hedges, parking_slots: the content.
+        poles_m: (P, 4) street light poles: x, y, radius, height.
         generator_version: :data:`GENERATOR_VERSION`.
     """
 
@@ -369,6 +375,7 @@ class Town:
     trees: tuple[Tree, ...]
     hedges: tuple[Hedge, ...]
     parking_slots: ParkingSlots
+    poles_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     generator_version: str = GENERATOR_VERSION
     stats: dict = field(default_factory=dict)
 
@@ -553,6 +560,7 @@ def generate_town(seed: int, config: TownConfig | str = "suburban") -> Town:
         # hedgerows stay out of roads and farmyards
         hedges += [h for h in field_hedges if occ_build.free(_hedge_box(h))]
     trees += _park_trees(cfg, rng, bounds, occ_build, occ_field)
+    poles = _street_lights(cfg, rng, roads, occ_road, trees)
     ground.sort(key=lambda g: g.layer)
     slots_arr = (
         ParkingSlots(
@@ -570,6 +578,7 @@ def generate_town(seed: int, config: TownConfig | str = "suburban") -> Town:
         "trees": len(trees),
         "hedges": len(hedges),
         "parking_slots": len(slots_arr.yaw_rad),
+        "poles": len(poles),
         "road_length_m": round(sum(e.length_m for e in roads.edges), 1),
     }
     return Town(
@@ -583,6 +592,7 @@ def generate_town(seed: int, config: TownConfig | str = "suburban") -> Town:
         trees=tuple(trees),
         hedges=tuple(hedges),
         parking_slots=slots_arr,
+        poles_m=poles,
         stats=stats,
     )
 
@@ -947,7 +957,28 @@ def _building(cfg: TownConfig, rng: np.random.Generator, center, size, yaw) -> B
         window_h_m=float(rng.uniform(1.1, 1.6)),
         window_spacing_m=float(rng.uniform(2.6, 3.8)),
         shopfront=bool(cfg.style == "urban" and total > 9 and rng.random() < 0.5),
+        roof_boxes_m=_roof_boxes(rng, size, eave, total, gabled),
     )
+
+
+def _roof_boxes(rng: np.random.Generator, size: np.ndarray, eave_m: float, top_m: float, gabled: bool) -> np.ndarray:
+    """Roof structures (see :class:`Building`): chimneys on gabled roofs, plant rooms and vents on flat ones."""
+    hl, hw = 0.5 * size[0], 0.5 * size[1]
+    out = []
+    if gabled:
+        if rng.random() < 0.6:
+            v = rng.uniform(0.2, 0.6) * hw * rng.choice([-1.0, 1.0])
+            roof_z = top_m - (top_m - eave_m) * abs(v) / hw
+            out.append([rng.uniform(-0.7, 0.7) * hl, v, 0.6, 0.6, eave_m, roof_z + 1.0])
+    else:
+        for _ in range(min(int(rng.poisson(size[0] * size[1] / 150.0)), 5)):
+            ln, wd = rng.uniform(1.0, 4.0), rng.uniform(1.0, 3.0)
+            if ln > 2 * hl - 3.0 or wd > 2 * hw - 3.0:
+                continue
+            u = rng.uniform(-hl + 1.5 + ln / 2, hl - 1.5 - ln / 2)
+            v = rng.uniform(-hw + 1.5 + wd / 2, hw - 1.5 - wd / 2)
+            out.append([u, v, ln, wd, top_m, top_m + rng.uniform(0.6, 2.8)])
+    return np.array(out, np.float64).reshape(-1, 6)
 
 
 def _tree(rng: np.random.Generator, xy, street: bool) -> Tree:
@@ -975,6 +1006,30 @@ def _hedge(rng: np.random.Generator, line: np.ndarray, hedgerow: bool = False) -
     if hedgerow:  # field boundaries: wide, tall, ragged
         return Hedge(line, float(rng.uniform(1.5, 3.0)), float(rng.uniform(1.8, 3.5)), np.clip(rgb * 0.9, 0, 1))
     return Hedge(line, float(rng.uniform(0.6, 1.1)), float(rng.uniform(1.0, 1.9)), np.clip(rgb, 0, 1))
+
+
+def _street_lights(
+    cfg: TownConfig, rng: np.random.Generator, roads: RoadGraph, occ_road: _Occupancy, trees
+) -> np.ndarray:
+    """Street light poles in the sidewalks, alternating sides, clear of carriageways and tree trunks."""
+    if cfg.street_light_spacing_m <= 0:
+        return np.zeros((0, 4))
+    node_r = _node_radius(roads)
+    trunks = np.array([t.xy_m for t in trees]).reshape(-1, 2)
+    out = []
+    for e in roads.edges:
+        if e.sidewalk_width_m < 1.0:
+            continue
+        c = e.centreline_m
+        s_all = polyline_lengths_m(c)
+        side = rng.choice([-1.0, 1.0])
+        for s in np.arange(node_r[e.i] + 3.0, s_all[-1] - node_r[e.j] - 3.0, cfg.street_light_spacing_m):
+            p, t = _point_at(c, s_all, s)
+            xy = p + side * (0.5 * e.width_m + cfg.curb_width_m + 0.4) * np.array([-t[1], t[0]])
+            side = -side
+            if occ_road.point_free(xy) and (len(trunks) == 0 or np.min(np.hypot(*(trunks - xy).T)) > 1.5):
+                out.append([xy[0], xy[1], rng.uniform(0.07, 0.12), rng.uniform(6.0, 9.0)])
+    return np.array(out, np.float64).reshape(-1, 4)
 
 
 def _hedge_box(h: Hedge) -> np.ndarray:

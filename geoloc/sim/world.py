@@ -66,6 +66,7 @@ class Material(IntEnum):
     HEDGE = 14
     VEHICLE = 15
     VEHICLE_WINDOW = 16
+    POLE = 17
 
 
 #: Lidar reflectance per material (before noise and incidence), in [0, 1].
@@ -87,6 +88,7 @@ REFLECTANCE = {
     Material.HEDGE: 0.36,
     Material.VEHICLE: 0.55,
     Material.VEHICLE_WINDOW: 0.08,
+    Material.POLE: 0.5,
 }
 
 _CLASS_MATERIAL = {
@@ -668,6 +670,27 @@ class World:
                 aux,
                 (*corners.min(0), *corners.max(0), b.height_m),
             )
+        for b in self.town.buildings:  # roof structures: plant rooms, vents, chimneys
+            c, s_ = math.cos(b.yaw_rad), math.sin(b.yaw_rad)
+            for u, v, ln, wd, z0, z1 in b.roof_boxes_m:
+                cx = b.center_m[0] + c * u - s_ * v
+                cy = b.center_m[1] + s_ * u + c * v
+                planes, kinds, paux, corners = _box_planes(cx, cy, b.yaw_rad, 0.5 * ln, 0.5 * wd, z0, z1)
+                rgb = (0.45, 0.26, 0.2) if b.roof == "gabled" else (0.6, 0.6, 0.58)
+                rgb = np.clip(np.array(rgb) * rng.uniform(0.85, 1.15), 0, 1)
+                pb.poly(
+                    planes,
+                    kinds,
+                    paux,
+                    rc.SHADE_PLAIN,
+                    Material.ROOF,
+                    rgb,
+                    rgb,
+                    {5: REFLECTANCE[Material.ROOF], 7: 0.05},
+                    (*corners.min(0), *corners.max(0), z1),
+                )
+        for x, y, r, h in self.town.poles_m:
+            pb.cylinder(x, y, r, 0.0, h, Material.POLE, (0.42, 0.43, 0.45), {5: REFLECTANCE[Material.POLE], 7: 0.03})
         season = self.season
         trunk_rgb = np.array([0.23, 0.18, 0.13])
         for t in self.town.trees:
