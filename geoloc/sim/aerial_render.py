@@ -4,7 +4,8 @@ Each tile pixel is sampled at its centre's world position (tile pixel -> latitud
 :mod:`geoloc.geo` -> ``LocalFrame.to_local``), optionally on a ``supersample x supersample`` sub-pixel grid that is
 averaged. Per sample: a vertical ray gives the top surface (roofs, canopies, cars, markings); a ray towards the
 sun decides whether it is in cast shadow; shading is Lambertian sun + sky ambient. Then the photograph's own
-look: colour balance and haze of that flight, sensor noise, the JPEG compression of the source imagery
+look: a slight blur (rendered with an apron, so tiles join without seams), colour balance and haze of that
+flight, sensor noise, the JPEG compression of the source imagery
 (``jpeg_quality``; the tile files themselves are written by :func:`geoloc.aerial.tiles.write_tile`). An optional
 misregistration shifts the whole orthophoto by ``misregistration_m`` in a random direction.
 
@@ -44,6 +45,7 @@ class AerialLook:
         saturation: colour saturation factor.
         gamma: encoding gamma.
         noise_sigma: sensor noise (in [0, 1] units of the encoded image).
+        blur_sigma_px: optical and resampling blur of the orthophoto (Gaussian, tile pixels).
         jpeg_quality: quality of the source imagery's JPEG compression (100: none).
         offset_m: (2,) misregistration: the orthophoto shows the world at ``xy + offset_m`` at the position xy.
     """
@@ -56,6 +58,7 @@ class AerialLook:
     saturation: float
     gamma: float
     noise_sigma: float
+    blur_sigma_px: float
     jpeg_quality: int
     offset_m: np.ndarray
 
@@ -87,6 +90,7 @@ def aerial_look(
         saturation=float(rng.uniform(0.75, 1.05)),
         gamma=float(rng.uniform(2.0, 2.4)),
         noise_sigma=float(rng.uniform(0.006, 0.014)),
+        blur_sigma_px=float(rng.uniform(0.35, 0.75)),
         jpeg_quality=int(jpeg_quality),
         offset_m=misregistration_m * np.array([math.cos(theta), math.sin(theta)]),
     )
@@ -105,9 +109,11 @@ def render_aerial_tile(
     """Renders tile (x, y) of ``layout``: (T, T, 3) uint8 RGB, row 0 at the north edge."""
     ts = layout.tile_size_px
     ss = int(supersample)
+    pad = 3  # an apron of pixels around the tile, so that the blur has no seams at tile edges
+    n = ts + 2 * pad
     sub = (np.arange(ss) + 0.5) / ss - 0.5  # sub-pixel offsets around the pixel centre
-    u = (x * ts + np.arange(ts)[:, None] + sub[None, :]).ravel()  # columns, west to east
-    v = (y * ts + np.arange(ts)[:, None] + sub[None, :]).ravel()  # rows, north to south
+    u = (x * ts + np.arange(-pad, ts + pad)[:, None] + sub[None, :]).ravel()  # columns, west to east
+    v = (y * ts + np.arange(-pad, ts + pad)[:, None] + sub[None, :]).ravel()  # rows, north to south
     # Web Mercator is separable: east depends on the column only, north on the row only
     lat_v, _ = global_px_to_latlon(np.full(len(v), x * ts, np.float64), v, layout.zoom, ts)
     _, lon_u = global_px_to_latlon(u, np.full(len(u), y * ts, np.float64), layout.zoom, ts)
@@ -131,7 +137,10 @@ def render_aerial_tile(
     light = look.ambient_rgb[None, :] * (0.6 + 0.4 * normal[:, 2:3]) + ndotl[:, None] * look.sun_rgb[None, :]
     lin = albedo * light
     # average the sub-samples of each pixel: rows (v, sub_v), columns (u, sub_u)
-    lin = lin.reshape(ts, ss, ts, ss, 3).mean(axis=(1, 3))
+    lin = lin.reshape(n, ss, n, ss, 3).mean(axis=(1, 3))
+    if look.blur_sigma_px > 0:
+        lin = cv2.GaussianBlur(lin, (0, 0), look.blur_sigma_px, borderType=cv2.BORDER_REFLECT)
+    lin = lin[pad : pad + ts, pad : pad + ts]
     lin = lin * look.gain_rgb + look.haze_rgb
     grey = lin.mean(axis=2, keepdims=True)
     lin = grey + look.saturation * (lin - grey)
