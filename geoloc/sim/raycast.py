@@ -2,13 +2,15 @@
 
 The scene is (a) a ground raster of surface classes (0.1 m cells) whose heights are 0 or the curb height, hit
 analytically at its height planes and walked with a 2-D DDA only inside the thin height band, where curb faces
-are; (b) solid primitives (convex polytopes given by planes, vertical cylinders, ellipsoids) listed in a uniform
-2-D grid of coarse cells and traversed with a 2-D DDA (Amanatides-Woo), nearest hit first; (c) a short list of
-dynamic polytopes (moving vehicles at the query time), tested against every ray.
+are, crossing blocks of 16 x 16 cells without a raised cell in one step; lane markings are exact segments in a
+2 m grid, tested where a ray meets flat ground; (b) solid primitives (convex polytopes given by planes, vertical
+cylinders, ellipsoids) listed in a uniform 2-D grid and traversed with a 2-D DDA (Amanatides-Woo), nearest hit
+first, skipping blocks of 8 x 8 cells that the ray passes above; (c) a short list of dynamic polytopes (moving
+vehicles at the query time), tested against every ray.
 
-Conventions: distances along unit directions; a large finite number (``FAR``) stands for "no hit" inside the
-kernels (fastmath may not assume infinities away, but we avoid relying on them), converted to ``inf`` by the
-caller. Parallel over rays with ``prange``; compiled once and cached on disk (``cache=True``).
+Conventions: distances along unit directions; inside the kernels a large finite number (``FAR``) stands for "no
+hit" (fastmath is on without its no-NaN/no-Inf assumptions); a miss is written as ``inf``. Parallel over rays
+with ``prange``; compiled once and cached on disk (``cache=True``).
 """
 
 from __future__ import annotations
