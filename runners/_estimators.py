@@ -183,7 +183,11 @@ def load_profile(name_or_path: str) -> Profile:
             overrides[section] = tuple(_dotlist(body or {}))
         except ValueError as e:
             raise ValueError(f"{path}: section {section!r}: {e}") from e
-    return Profile(str(path), overrides)
+    try:  # a shipped profile is named relative to the repository (the JSON outputs record it)
+        shown = str(path.resolve().relative_to(config_dir().resolve().parent))
+    except ValueError:
+        shown = str(path)
+    return Profile(shown, overrides)
 
 
 @dataclass(frozen=True)
