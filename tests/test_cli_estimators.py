@@ -16,12 +16,14 @@ from geoloc.sim.measurements import simulate_pose_measurements
 from geoloc.sim.motion import random_drive_motion
 from geoloc.types import Drive, PoseSeries
 from runners._estimators import (
+    ESTIMATORS,
     ROWS,
     MeasurementConfig,
     load_profile,
     load_run_configs,
     prepare_inputs,
     route_overrides,
+    run_named,
 )
 from runners.cli import main
 
@@ -228,3 +230,21 @@ def test_imu_gap_is_bridged_or_refused_by_policy(tmp_path, caplog):
     caplog.clear()
     assert main(["track", folder, "--estimator", "ekf", "--out", out, "validation.imu_gap_policy=error"]) == 1
     assert "gap (IMU): 1 IMU gap(s) over 0.5 s" in caplog.text and "bridges" not in caplog.text
+
+
+def test_every_estimator_gives_trajectories_with_xy_yaw_covariance():
+    # one interface: every row has T_world_body and a finite, positive definite x, y, yaw covariance per epoch;
+    # online, predict() after the last epoch returns a state with one too
+    inputs = prepare_inputs(_sim_drive())
+    cfg = load_run_configs(ESTIMATORS, ["isam2.isam2.lag_s=2"])
+    for name in ESTIMATORS:
+        for run in run_named(name, inputs, cfg.estimators[name]):
+            traj = run.trajectory
+            assert traj.T_world_body.shape == (len(traj), 4, 4) and traj.cov_xy_yaw.shape == (len(traj), 3, 3)
+            assert np.all(np.isfinite(traj.cov_xy_yaw)), run.label
+            assert np.all(np.linalg.eigvalsh(traj.cov_xy_yaw) > 0), run.label
+        t_next = float(run.trajectory.t_s[-1]) + 0.05
+        pred = run.estimator.predict(t_next)
+        assert pred.t_s == t_next and pred.T_world_body.shape == (4, 4), name
+        if name != "batch":  # the batch smoother predicts from its recorded initial values, without a covariance
+            assert np.all(np.linalg.eigvalsh(pred.cov_xy_yaw) > 0), name
