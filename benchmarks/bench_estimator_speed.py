@@ -2,7 +2,10 @@
 
 - iSAM2 (fixed lag, configs/estimators/isam2.yaml): per-update time p50 and p95 around step 1,000 and around
   step 10,000 (200 updates each); target: within 1.5 times of each other (bounded cost). Both the smoother
-  update alone and the whole ``step`` (preintegration, factors, update, estimate and marginal covariance).
+  update alone and the whole ``step`` (preintegration, factors, update, estimate and marginal covariance), in
+  wall time and in the process's CPU time. The pass/fail verdict is on CPU time: on the shared 2-core machine
+  other jobs preempt the benchmark and inflate the wall-time p95 at random; the CPU time of a step is the
+  estimator's own cost. The load average is recorded with the result.
 - Batch (configs/estimators/batch.yaml): LM time for 10,000 poses, and the marginal covariances separately.
 - EKF (configs/estimators/ekf.yaml): updates (``step`` with a measurement) per second.
 
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -33,20 +37,21 @@ from runners._estimators import StartConfig, build_estimator, load_estimator_con
 WINDOW = 100  # updates on each side of the step of interest
 
 
-def drive_estimator(est, inputs, n_steps: int, desc: str) -> np.ndarray:
-    """Steps ``est`` through the first ``n_steps`` measurements; returns the wall time of each step, seconds."""
+def drive_estimator(est, inputs, n_steps: int, desc: str) -> tuple[np.ndarray, np.ndarray]:
+    """Steps ``est`` through the first ``n_steps`` measurements; returns the wall and the CPU time of each step,
+    seconds, shapes (n_steps,)."""
     est.initialize(inputs.t0_s, inputs.initial)
     imu = inputs.imu
     j = int(np.searchsorted(imu.t_s, inputs.t0_s, side="left"))
-    times = np.zeros(n_steps)
+    wall, cpu = np.zeros(n_steps), np.zeros(n_steps)
     for i, m in enumerate(tqdm(inputs.measurements[:n_steps], desc=desc, unit="step", leave=False)):
         k = int(np.searchsorted(imu.t_s, m.t_s, side="right"))
         est.add_imu(ImuSamples(imu.t_s[j:k], imu.accel_mps2[j:k], imu.gyro_radps[j:k]))
         j = k
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         est.step(m.t_s, m)
-        times[i] = time.perf_counter() - t
-    return times
+        wall[i], cpu[i] = time.perf_counter() - t, time.process_time() - c
+    return wall, cpu
 
 
 def percentiles_ms(x: np.ndarray, at: int) -> dict:
@@ -70,21 +75,26 @@ def main(argv: list[str] | None = None) -> int:
     result: dict = {"benchmark": "bench_estimator_speed", "steps": args.steps}
 
     isam2 = build_estimator("isam2", load_estimator_config("isam2", None, extra))
-    step_s = drive_estimator(isam2, inputs, args.steps, "isam2")
-    update_s = np.asarray(isam2.update_times_s[1:])
-    res_isam2 = {
-        "lag_s": isam2.cfg.isam2.lag_s,
-        "update_at_1000": percentiles_ms(update_s, 1000),
-        f"update_at_{late}": percentiles_ms(update_s, late),
-        "step_at_1000": percentiles_ms(step_s, 1000),
-        f"step_at_{late}": percentiles_ms(step_s, late),
-        "fallbacks": len(isam2.fallbacks),
+    step_s, step_cpu_s = drive_estimator(isam2, inputs, args.steps, "isam2")
+    series = {
+        "update": np.asarray(isam2.update_times_s[1:]),
+        "step": step_s,
+        "update_cpu": np.asarray(isam2.update_cpu_times_s[1:]),
+        "step_cpu": step_cpu_s,
     }
-    ratio = res_isam2[f"update_at_{late}"]["p50_ms"] / res_isam2["update_at_1000"]["p50_ms"]
-    ratio95 = res_isam2[f"update_at_{late}"]["p95_ms"] / res_isam2["update_at_1000"]["p95_ms"]
-    res_isam2["ratio_p50"], res_isam2["ratio_p95"] = ratio, ratio95
-    res_isam2["bounded"] = bool(max(ratio, ratio95) <= 1.5)
+    res_isam2: dict = {"lag_s": isam2.cfg.isam2.lag_s, "fallbacks": len(isam2.fallbacks)}
+    for name, x in series.items():
+        early, late_ = percentiles_ms(x, 1000), percentiles_ms(x, late)
+        res_isam2[f"{name}_at_1000"], res_isam2[f"{name}_at_{late}"] = early, late_
+        res_isam2[f"{name}_ratio_p50"] = late_["p50_ms"] / early["p50_ms"]
+        res_isam2[f"{name}_ratio_p95"] = late_["p95_ms"] / early["p95_ms"]
+    ratio, ratio95 = res_isam2["update_ratio_p50"], res_isam2["update_ratio_p95"]
+    res_isam2["ratio_p50"], res_isam2["ratio_p95"] = ratio, ratio95  # wall time of the update
+    cpu_ratios = [res_isam2[f"{n}_ratio_{p}"] for n in ("update_cpu", "step_cpu") for p in ("p50", "p95")]
+    res_isam2["bounded"] = bool(max(cpu_ratios) <= 1.5)
+    res_isam2["bounded_wall"] = bool(max(ratio, ratio95) <= 1.5)
     result["isam2"] = res_isam2
+    result["load_average_1_5_15"] = list(os.getloadavg())
 
     n_batch = min(args.batch_poses, len(inputs.measurements))
     batch = build_estimator("batch", load_estimator_config("batch", None, extra))
@@ -100,15 +110,21 @@ def main(argv: list[str] | None = None) -> int:
     }
 
     ekf = build_estimator("ekf", load_estimator_config("ekf"))
-    ekf_s = drive_estimator(ekf, inputs, args.steps, "ekf")
+    ekf_s, _ = drive_estimator(ekf, inputs, args.steps, "ekf")
     result["ekf"] = {"updates_per_s": float(len(ekf_s) / ekf_s.sum()), "step_p50_ms": float(np.median(ekf_s) * 1e3)}
 
-    print(f"\n{'':<28}{'p50 [ms]':>10}{'p95 [ms]':>10}")
-    for key in ("update_at_1000", f"update_at_{late}", "step_at_1000", f"step_at_{late}"):
-        print(f"iSAM2 {key:<22}{res_isam2[key]['p50_ms']:>10.3f}{res_isam2[key]['p95_ms']:>10.3f}")
+    print(f"\n{'':<28}{'p50 [ms]':>10}{'p95 [ms]':>10}{'ratio p50':>11}{'ratio p95':>11}")
+    for name in series:
+        for at in (1000, late):
+            r = res_isam2[f"{name}_at_{at}"]
+            ratios = (
+                f"{res_isam2[f'{name}_ratio_p50']:>11.2f}{res_isam2[f'{name}_ratio_p95']:>11.2f}" if at == late else ""
+            )
+            print(f"iSAM2 {f'{name}_at_{at}':<22}{r['p50_ms']:>10.3f}{r['p95_ms']:>10.3f}{ratios}")
     print(
-        f"iSAM2 update ratio (step {late} / 1000): p50 {ratio:.2f}, p95 {ratio95:.2f} -> "
-        f"{'PASS' if res_isam2['bounded'] else 'FAIL'} (<= 1.5)"
+        f"iSAM2 ratios (step {late} / 1000), CPU time: max {max(cpu_ratios):.2f} -> "
+        f"{'PASS' if res_isam2['bounded'] else 'FAIL'} (<= 1.5); wall time of the update: p50 {ratio:.2f}, "
+        f"p95 {ratio95:.2f} (load average {result['load_average_1_5_15'][0]:.1f})"
     )
     b = result["batch"]
     print(

@@ -51,7 +51,8 @@ class Isam2Estimator(Estimator):
         self.cfg = cfg or Isam2EstimatorConfig()
         self.T_body_imu = T_body_imu
         self.fallbacks: list[tuple[float, str]] = []
-        self.update_times_s: list[float] = []
+        self.update_times_s: list[float] = []  # wall time of each smoother update
+        self.update_cpu_times_s: list[float] = []  # CPU time of the process during each update (load-independent)
 
     # ------------------------------------------------------------------ interface
 
@@ -139,11 +140,12 @@ class Isam2Estimator(Estimator):
     def _update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict[int, float]) -> None:
         import time
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         self._smoother.update(graph, values, stamps)
         for _ in range(self.cfg.isam2.extra_updates):
             self._smoother.update()
         self.update_times_s.append(time.perf_counter() - t0)
+        self.update_cpu_times_s.append(time.process_time() - c0)
 
     def _read_current(self, k: int, cov_fallback: np.ndarray | None) -> StateEstimate:
         s = self._smoother
