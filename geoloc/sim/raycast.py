@@ -42,7 +42,7 @@ def _hash01(ix, iy, seed):
     return (h & 0xFFFFFF) / 16777216.0
 
 
-@njit(cache=True, fastmath=_FM, inline="always")
+@njit(cache=True, fastmath=_FM)
 def _vnoise(x, y, seed):
     """Smooth value noise in [-1, 1] with unit feature size."""
     fx0 = math.floor(x)
@@ -60,7 +60,7 @@ def _vnoise(x, y, seed):
     return 2.0 * ((a + (b - a) * sx) * (1.0 - sy) + (c + (d - c) * sx) * sy) - 1.0
 
 
-@njit(cache=True, fastmath=_FM, inline="always")
+@njit(cache=True, fastmath=_FM)
 def ground_tone(x, y, cls, noise_amp, seed, gmeta, stripe):
     """Brightness factor of the ground at (x, y) for surface class ``cls``: multi-scale noise around 1, and the
     rows of crop fields (``noise_amp[cls, 1]``) along the direction stored in the coarse ``stripe`` raster."""
@@ -112,7 +112,7 @@ def _hit_poly(ox, oy, oz, dx, dy, dz, planes, q0, nq, tmax):
     return t0, face
 
 
-@njit(cache=True, fastmath=_FM, inline="always")
+@njit(cache=True, fastmath=_FM)
 def _hit_cyl(ox, oy, oz, dx, dy, dz, g, tmax):
     """Vertical cylinder g = (cx, cy, r, z0, z1); returns (t, face) with face 0 side, 1 top."""
     cx = g[0]
@@ -147,7 +147,7 @@ def _hit_cyl(ox, oy, oz, dx, dy, dz, g, tmax):
     return best, face
 
 
-@njit(cache=True, fastmath=_FM, inline="always")
+@njit(cache=True, fastmath=_FM)
 def _hit_ell(ox, oy, oz, dx, dy, dz, g, tmax):
     """Ellipsoid g = (cx, cy, cz, r_xy, r_z); returns (t, 0) or (FAR, -1)."""
     s = g[3] / g[4]
@@ -454,7 +454,7 @@ def _ground_hit(ox, oy, oz, dx, dy, dz, tmax, gmeta, gcls, raised, cls_height):
             code = 3 if dy > 0 else 4
 
 
-@njit(cache=True, fastmath=_FM, inline="always")
+@njit(cache=True, fastmath=_FM)
 def marking_at(x, y, mk_meta, mk_start, mk_items, mk_seg):
     """Whether (x, y) lies on a lane marking: within half a width of one of the marking segments listed in its
     cell of the marking grid (butt ends), so marking edges are exact at any distance."""
