@@ -72,6 +72,11 @@ def test_styles_differ(towns):
     assert all(e.sidewalk_width_m > 0 for e in u.roads.edges)
     assert max(e.lanes for e in u.roads.edges) == 4  # arterials
     assert len(u.hedges) < len(s.hedges)
+    assert len(u.poles_m) > len(s.poles_m) / 2 > 0 and len(r.poles_m) == 0  # street lights in the sidewalks
+    flat_boxes = [len(b.roof_boxes_m) for b in u.buildings if b.roof == "flat"]
+    assert np.mean(flat_boxes) > 0.5  # plant rooms and vents on flat roofs
+    assert any(g.cls == GroundClass.PAVING for g in s.ground)  # driveways
+    assert s.parking_slots.in_lot.sum() > 50
 
 
 def test_town_content_ranges(towns):

@@ -282,6 +282,20 @@ def test_raycast_rejects_bad_shapes(simple_world):
         simple_world.raycast(np.zeros((3, 3)), np.zeros((2, 3)), 10.0)
 
 
+def test_poles_and_roof_structures_are_solid():
+    t = single_road_town()
+    roof_box = np.array([[4.0, 1.0, 2.0, 2.0, 12.0, 14.0]])  # 2 m x 2 m, 2 m high, at (4, 21) on the roof
+    b = dataclasses.replace(t.buildings[0], roof_boxes_m=roof_box)
+    t = dataclasses.replace(t, buildings=(b,), poles_m=np.array([[30.0, 4.5, 0.1, 8.0]]))
+    w = World.from_town(t, "drive", 0, WorldConfig(margin_m=20.0))
+    h = cast(w, [[30.0, 0.0, 2.0], [30.0, 0.0, 8.5], [4.0, 21.0, 30.0], [7.0, 21.0, 30.0]],
+             [[0.0, 1.0, 0.0], [0.0, 1.0, 0.0], DOWN, DOWN])  # fmt: skip
+    assert h.range_m[0] == pytest.approx(4.4, abs=1e-9) and h.material[0] == Material.POLE
+    np.testing.assert_allclose(h.normal_world[0], [0.0, -1.0, 0.0], atol=1e-6)
+    assert h.material[1] == Material.NONE  # above the pole
+    assert h.point_world_m[2, 2] == pytest.approx(14.0) and h.point_world_m[3, 2] == pytest.approx(12.0)
+
+
 def test_gabled_roof_height_follows_the_slope():
     t = single_road_town()
     b = dataclasses.replace(t.buildings[0], roof="gabled", eave_height_m=6.0, height_m=10.0)
