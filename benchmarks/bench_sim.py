@@ -111,7 +111,7 @@ def bench_drive(duration_s: float, render_every: int, seed: int, keep: Path | No
         "render_every": render_every,
         "frames": result.n_frames,
         "rendered_frames": n_rendered,
-        "route_length_m": result.route_length_m,
+        "driven_length_m": result.driven_length_m,
         "wall_s": wall_s,
         "cpu_s": cpu_s,
         "bytes": parts,
@@ -166,7 +166,7 @@ def main() -> None:
         every = drive["render_every"]
         ext = f" (frames extrapolated from every {every}-th)" if drive["full_rate_is_extrapolated"] else ""
         print(f"\ndrive of {drive['duration_s']:.0f} s ({drive['frames']} frames, {drive['rendered_frames']} rendered, "
-              f"route {drive['route_length_m']:.0f} m): {drive['wall_s']:.0f} s wall, "
+              f"{drive['driven_length_m']:.0f} m driven): {drive['wall_s']:.0f} s wall, "
               f"{drive['cpu_s']:.0f} s CPU")  # fmt: skip
         for k, v in drive["bytes"].items():
             print(f"  {k:42s} {v / 1e6:10.1f} MB")

@@ -43,12 +43,12 @@ def _run(args) -> int:
     cfg = load_simulation_config(args.config, overrides)
     result = simulate_drive(args.out, cfg, progress=not args.no_progress)
     log.info(
-        "%s: %d frames (%d rendered, %d already there), route %.0f m, town seed %d (%s)",
+        "%s: %d frames (%d rendered, %d already there), %.0f m driven, town seed %d (%s)",
         result.root,
         result.n_frames,
         len(result.rendered_frames),
         len(result.skipped_frames),
-        result.route_length_m,
+        result.driven_length_m,
         cfg.seed,
         cfg.style,
     )

@@ -200,8 +200,9 @@ def test_noise_free_imu_integrates_to_the_ground_truth_after_60_s(tmp_path):
     drive = read_kitti360_drive(tmp_path, SEQ)
     gt = drive.ground_truth
     assert gt.t_s[0] == drive.imu.t_s[0]
-    moved = np.linalg.norm(gt.T_world_body[-1, :3, 3] - gt.T_world_body[0, :3, 3])
-    assert moved > 200.0  # a real drive through the town, with turns
+    driven = np.sum(np.linalg.norm(np.diff(gt.T_world_body[:, :3, 3], axis=0), axis=1))
+    heading = np.unwrap(np.arctan2(gt.T_world_body[:, 1, 0], gt.T_world_body[:, 0, 0]))
+    assert driven > 200.0 and np.ptp(heading) > np.pi / 3  # a real drive through the town, with turns
     T_wi0 = gt.T_world_body[0] @ drive.rig.T_body_imu
     strap = integrate_imu(drive.imu, T_wi0, np.zeros(3))  # the drive starts at rest
     k = np.searchsorted(drive.imu.t_s, gt.t_s)

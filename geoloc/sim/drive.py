@@ -167,7 +167,8 @@ class SimulationResult:
         n_frames: ground-truth frames (10 Hz).
         rendered_frames: indices of the frames with sensor data.
         skipped_frames: rendered frames that were already on disk (resumed run).
-        route_length_m: length of the driven route.
+        route_length_m: length of the planned route (the drive ends where ``duration_s`` does).
+        driven_length_m: distance actually driven in ``duration_s``.
         town: the town.
         motion: the true motion at the IMU rate (times from 0).
     """
@@ -178,6 +179,7 @@ class SimulationResult:
     rendered_frames: tuple[int, ...]
     skipped_frames: tuple[int, ...]
     route_length_m: float
+    driven_length_m: float
     town: Town
     motion: VehicleMotion
 
@@ -323,7 +325,9 @@ def simulate_drive(out_dir: str | Path, cfg: SimulationConfig, progress: bool = 
         aerial_world = World.from_town(town, epoch="aerial", seed=cfg.seed)
         render_aerial_tiles(aerial_world, aerial_dir, bounds, a.zoom, a.format, None, a.jpeg_quality,
                             a.misregistration_m, _rng(cfg.seed, _RNG_AERIAL), a.supersample, progress)  # fmt: skip
-    write_text_atomic(out_dir / "town.json", json.dumps(_town_json(town, cfg, route), indent=2, sort_keys=True) + "\n")
+    write_text_atomic(
+        out_dir / "town.json", json.dumps(_town_json(town, cfg, route, motion), indent=2, sort_keys=True) + "\n"
+    )
     if cfg.preview and rendered:
         k = rendered[len(rendered) // 2]
         files = _frame_files(paths, rig, k)
@@ -336,7 +340,9 @@ def simulate_drive(out_dir: str | Path, cfg: SimulationConfig, progress: bool = 
         if not ok:
             raise ValueError(f"{out_dir / 'preview.png'}: PNG encoding failed")
         write_bytes_atomic(out_dir / "preview.png", png.tobytes())
-    return SimulationResult(out_dir, cfg.sequence, len(t_rel_s), rendered, tuple(skipped), route.length_m, town, motion)
+    return SimulationResult(
+        out_dir, cfg.sequence, len(t_rel_s), rendered, tuple(skipped), route.length_m, _driven_m(motion), town, motion
+    )
 
 
 _KITTI_FOLDER = {**PERSPECTIVE_CAMERAS, **FISHEYE_CAMERAS}
@@ -365,13 +371,22 @@ def _route_bounds_m(driven: VehicleMotion, margin_m: float) -> tuple[float, floa
     return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
 
-def _town_json(town: Town, cfg: SimulationConfig, route: Route) -> dict:
+def _driven_m(motion: VehicleMotion) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(motion.position_world_m, axis=0), axis=1)))
+
+
+def _town_json(town: Town, cfg: SimulationConfig, route: Route, motion: VehicleMotion) -> dict:
     d = town.describe()
     d.update(
         simulator_version=SIMULATOR_VERSION,
         sequence=cfg.sequence,
         duration_s=cfg.duration_s,
-        route={"length_m": round(route.length_m, 3), "roads": len(route.edges), "stops": len(route.stops_m)},
+        route={
+            "planned_length_m": round(route.length_m, 3),
+            "driven_length_m": round(_driven_m(motion), 3),
+            "roads": len(route.edges),
+            "stops": int(np.sum(route.stops_m <= _driven_m(motion))),
+        },
         aerial={"dir": "aerial", "zoom": cfg.aerial.zoom, "format": cfg.aerial.format},
     )
     return d

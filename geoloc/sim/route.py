@@ -30,7 +30,8 @@ class RouteConfig:
         stop_before_m: a stop is this far before the end of the incoming lane.
         lane: driving lane, 0 = next to the centreline (clipped to the lanes a road has).
         turn_clearance_m: extra cut-back of the lanes beyond the intersection's radius.
-        uturn_reach_m: how far a U-turn at a dead end swings out.
+        uturn_radius_m: turning radius of a U-turn at a dead end (a turning bulb of three arcs).
+        dead_end_penalty: divides the weight of a road that leads into a dead end.
     """
 
     straight_bias: float = 1.5
@@ -39,7 +40,8 @@ class RouteConfig:
     stop_before_m: float = 2.0
     lane: int = 0
     turn_clearance_m: float = 1.5
-    uturn_reach_m: float = 9.0
+    uturn_radius_m: float = 6.0
+    dead_end_penalty: float = 20.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,14 +92,38 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / max(float(np.linalg.norm(v)), 1e-12)
 
 
-def _connector(p0: np.ndarray, d0: np.ndarray, p1: np.ndarray, d1: np.ndarray, uturn_reach_m: float) -> np.ndarray:
+def _uturn(p0: np.ndarray, d0: np.ndarray, p1: np.ndarray, radius_m: float) -> np.ndarray:
+    """A U-turn from p0 (heading d0) into the opposite lane at p1, as a turning bulb of three arcs.
+
+    A right arc, a left arc of about 280 degrees and a right arc again, all of ``radius_m``, so the curvature never
+    exceeds ``1 / radius_m`` however close the lanes are. Interior points, about 1 m apart.
+    """
+    left = np.array([-d0[1], d0[0]])
+    gap = max(float(np.dot(p1 - p0, left)), 0.5)
+    r = radius_m
+    alpha = float(np.arccos(np.clip((0.5 * gap + r) / (2.0 * r), -1.0, 1.0)))
+
+    def arc(centre: np.ndarray, a0: float, sweep: float) -> np.ndarray:
+        n = max(int(np.ceil(abs(sweep) * r)), 2)
+        a = a0 + sweep * np.linspace(0.0, 1.0, n + 1)
+        return centre + r * np.stack([np.cos(a), np.sin(a)], axis=1)
+
+    # local frame: x along d0, y towards the other lane; the bulb is symmetric about y = gap / 2
+    first = arc(np.array([0.0, -r]), np.pi / 2, -alpha)
+    loop = arc(np.array([2.0 * r * np.sin(alpha), 0.5 * gap]), np.arctan2(-np.cos(alpha), -np.sin(alpha)),
+               np.pi + 2.0 * alpha)  # fmt: skip
+    last = arc(np.array([0.0, gap + r]), -np.pi / 2 + alpha, -alpha)
+    local = np.vstack([first[1:], loop[1:], last[1:-1]])
+    pts = p0 + local[:, :1] * d0 + local[:, 1:] * left
+    # the lanes may end a little apart along d0: spread that offset over the turn
+    return pts + np.linspace(0.0, 1.0, len(pts))[:, None] * (p1 - (p0 + gap * left))
+
+
+def _connector(p0: np.ndarray, d0: np.ndarray, p1: np.ndarray, d1: np.ndarray, uturn_radius_m: float) -> np.ndarray:
     """Smooth curve from p0 (heading d0) to p1 (heading d1), interior points only, about 1 m apart."""
     gap = float(np.linalg.norm(p1 - p0))
-    if float(np.dot(d0, d1)) < -0.9:  # U-turn: a cubic that swings out ahead
-        c0, c1 = p0 + uturn_reach_m * d0, p1 - uturn_reach_m * d1
-        n = max(int(2.5 * uturn_reach_m + gap), 8)
-        t = np.linspace(0.0, 1.0, n + 1)[1:-1, None]
-        return (1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * c0 + 3 * (1 - t) * t**2 * c1 + t**3 * p1
+    if float(np.dot(d0, d1)) < -0.9:
+        return _uturn(p0, d0, p1, uturn_radius_m)
     cross = d0[0] * d1[1] - d0[1] * d1[0]
     if abs(cross) < 0.05:  # (nearly) straight on
         ctrl = 0.5 * (p0 + p1)
@@ -162,9 +188,9 @@ def plan_route(
         for k, _ in options:
             out_fwd = roads.edges[k].i == node
             d_out = _unit(np.diff(roads.lane_centreline(k, out_fwd)[:2], axis=0)[0])
-            weights.append(
-                np.exp(cfg.straight_bias * float(np.dot(d_in, d_out))) / (1 + cfg.revisit_penalty * visits[k])
-            )
+            w = np.exp(cfg.straight_bias * float(np.dot(d_in, d_out))) / (1 + cfg.revisit_penalty * visits[k])
+            far_node = roads.edges[k].j if out_fwd else roads.edges[k].i
+            weights.append(w / cfg.dead_end_penalty if degree[far_node] == 1 else w)
         w = np.asarray(weights)
         k, _ = options[int(rng.choice(len(options), p=w / w.sum()))]
         fwd = roads.edges[k].i == node if k != e else not fwd
@@ -190,7 +216,7 @@ def plan_route(
         lane_pts = _cut(pts, a, b)
         if prev_end is not None:
             d_start = _unit(lane_pts[1] - lane_pts[0])
-            conn = _connector(prev_end, prev_dir, lane_pts[0], d_start, cfg.uturn_reach_m)
+            conn = _connector(prev_end, prev_dir, lane_pts[0], d_start, cfg.uturn_radius_m)
             seg = np.vstack([prev_end, conn, lane_pts[0]])
             half = float(polyline_lengths_m(seg)[-1])
             inter_s.append(s_acc + 0.5 * half)
