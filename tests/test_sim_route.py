@@ -116,3 +116,29 @@ def test_drives_last_30_s_to_30_min_inside_the_town(duration_s):
     assert np.all(xy >= [xmin - 60 - margin, ymin - 60 - margin]) and np.all(xy <= [xmax + 60, ymax + 60])
     assert motion.speed_mps.max() <= cfg.speed.max_speed_mps + 1e-6
     assert route.length_m >= np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1)) - 1.0
+
+
+def test_uturns_at_dead_ends_keep_a_car_like_turning_radius():
+    from geoloc.sim.town import RoadEdge, RoadGraph
+
+    # one straight road between two dead ends: every intersection is a U-turn
+    line = np.stack([np.linspace(0.0, 120.0, 61), np.zeros(61)], axis=1)
+    edge = RoadEdge(0, 1, line, width_m=6.5, lanes=2, lane_width_m=3.25, parking_width_m=0.0,
+                    sidewalk_width_m=2.0, arterial=False)  # fmt: skip
+    roads = RoadGraph(nodes_m=np.array([[0.0, 0.0], [120.0, 0.0]]), edges=(edge,))
+    cfg = RouteConfig(uturn_radius_m=6.0)
+    route = plan_route(roads, 500.0, np.random.default_rng(0), cfg)
+    assert len(route.turn_rad) >= 3
+    np.testing.assert_allclose(np.abs(route.turn_rad), np.pi, atol=0.05)
+    # discrete curvature at the polyline's vertices: turning angle over the mean length of the adjacent segments
+    d = np.diff(route.path_xy_m, axis=0)
+    seg = np.linalg.norm(d, axis=1)
+    turn = np.abs(np.diff(np.unwrap(np.arctan2(d[:, 1], d[:, 0]))))
+    curvature = turn / (0.5 * (seg[:-1] + seg[1:]))
+    assert curvature.max() < 1.1 / cfg.uturn_radius_m
+    p, heading = route.path_xy_m[:-1], np.arctan2(d[:, 1], d[:, 0])
+    # right-hand traffic on the way out and back: eastwards below the centreline, westwards above it
+    straight = (p[:, 0] > 20.0) & (p[:, 0] < 100.0)
+    east, west = np.cos(heading) > 0.99, np.cos(heading) < -0.99
+    assert (straight & east).sum() > 50 and (straight & west).sum() > 50
+    assert np.all(p[straight & east, 1] < 0) and np.all(p[straight & west, 1] > 0)
