@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from geoloc.sim.town import RoadGraph, polyline_lengths_m
+from geoloc.sim.town import RoadGraph, node_radius_m, polyline_lengths_m, sub_polyline
 
 __all__ = ["RouteConfig", "Route", "plan_route"]
 
@@ -69,23 +69,6 @@ class Route:
     @property
     def length_m(self) -> float:
         return float(polyline_lengths_m(self.path_xy_m)[-1])
-
-
-def _node_radius_m(roads: RoadGraph) -> np.ndarray:
-    r = np.zeros(len(roads.nodes_m))
-    for e in roads.edges:
-        half = 0.5 * e.width_m + e.sidewalk_width_m
-        r[e.i] = max(r[e.i], half)
-        r[e.j] = max(r[e.j], half)
-    return r
-
-
-def _cut(points_m: np.ndarray, s0_m: float, s1_m: float) -> np.ndarray:
-    """Part of a polyline between arc lengths s0 and s1 (interpolated ends)."""
-    s = polyline_lengths_m(points_m)
-    inner = (s > s0_m) & (s < s1_m)
-    ends = [np.array([np.interp(v, s, points_m[:, 0]), np.interp(v, s, points_m[:, 1])]) for v in (s0_m, s1_m)]
-    return np.vstack([ends[0], points_m[inner], ends[1]])
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -166,7 +149,7 @@ def plan_route(
         raise ValueError(f"plan_route: length_m must be positive, got {length_m}")
     if start_edge is not None and not 0 <= start_edge < len(roads.edges):
         raise ValueError(f"plan_route: start_edge={start_edge} outside [0, {len(roads.edges)})")
-    radius = _node_radius_m(roads) + cfg.turn_clearance_m
+    radius = node_radius_m(roads) + cfg.turn_clearance_m
     neighbours = {k: roads.neighbours(k) for k in range(len(roads.nodes_m))}
     degree = {k: len(v) for k, v in neighbours.items()}
 
@@ -213,7 +196,7 @@ def plan_route(
         length = float(polyline_lengths_m(pts)[-1])
         a = min(radius[start_node], 0.35 * length)
         b = max(length - min(radius[end_node], 0.35 * length), a + 1.0)
-        lane_pts = _cut(pts, a, b)
+        lane_pts = sub_polyline(pts, a, b)
         if prev_end is not None:
             d_start = _unit(lane_pts[1] - lane_pts[0])
             conn = _connector(prev_end, prev_dir, lane_pts[0], d_start, cfg.uturn_radius_m)

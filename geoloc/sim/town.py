@@ -417,7 +417,7 @@ def offset_polyline(points_m: np.ndarray, offset_m: float) -> np.ndarray:
     return points_m + offset_m * polyline_normals(points_m)
 
 
-def _sub_polyline(points_m: np.ndarray, s0_m: float, s1_m: float) -> np.ndarray:
+def sub_polyline(points_m: np.ndarray, s0_m: float, s1_m: float) -> np.ndarray:
     """The part of a polyline between arc lengths s0 and s1 (interpolated ends), (M', 2)."""
     s = polyline_lengths_m(points_m)
     inner = (s > s0_m) & (s < s1_m)
@@ -691,7 +691,7 @@ def _connected(n_nodes: int, edges: list[tuple[int, int, bool]]) -> bool:
     return len(seen) == len(adj) and all(len(adj.get(k, [])) > 0 for k in adj)
 
 
-def _node_radius(roads: RoadGraph) -> np.ndarray:
+def node_radius_m(roads: RoadGraph) -> np.ndarray:
     """Radius of each intersection's open area: half the widest incident road plus its sidewalk."""
     r = np.zeros(len(roads.nodes_m))
     for e in roads.edges:
@@ -704,7 +704,7 @@ def _node_radius(roads: RoadGraph) -> np.ndarray:
 def _road_ground(cfg: TownConfig, rng: np.random.Generator, roads: RoadGraph) -> list[GroundFeature]:
     """Sidewalks, curbs (or verges), asphalt, repairs, lane markings, crosswalks and stop lines of every road."""
     out: list[GroundFeature] = []
-    node_r = _node_radius(roads)
+    node_r = node_radius_m(roads)
     degree = np.zeros(len(roads.nodes_m), int)
     for e in roads.edges:
         degree[e.i] += 1
@@ -726,7 +726,7 @@ def _road_ground(cfg: TownConfig, rng: np.random.Generator, roads: RoadGraph) ->
             s = rng.uniform(0, L)
             ln = rng.uniform(3.0, 15.0)
             off = rng.uniform(-0.3, 0.3) * e.width_m
-            seg = _sub_polyline(c, max(s - ln / 2, 0), min(s + ln / 2, L))
+            seg = sub_polyline(c, max(s - ln / 2, 0), min(s + ln / 2, L))
             if len(seg) >= 2:
                 w = rng.uniform(0.8, 0.5 * e.width_m)
                 out.append(GroundFeature(GroundClass.ROAD_PATCH, offset_polyline(seg, off), w, LAYER_PATCH))
@@ -736,7 +736,7 @@ def _road_ground(cfg: TownConfig, rng: np.random.Generator, roads: RoadGraph) ->
         s1 = L - node_r[e.j] - 0.5 - (cw_len + 2.0 if crosswalk_node[e.j] else 0.0)
         if s1 - s0 < 8.0:
             continue
-        inner = _sub_polyline(c, s0, s1)
+        inner = sub_polyline(c, s0, s1)
         per_dir = max(e.lanes // 2, 1)
         if e.arterial:  # double solid centre line
             for side in (-1, 1):
@@ -780,7 +780,7 @@ def _dashes(line: np.ndarray, offset_m: float, dash_m: float, period_m: float, w
     L = float(polyline_lengths_m(pts)[-1])
     out = []
     for s in np.arange(0.5 * (L % period_m), L - dash_m + 1e-9, period_m):
-        out.append(GroundFeature(GroundClass.MARKING, _sub_polyline(pts, s, s + dash_m), width_m, LAYER_MARKING))
+        out.append(GroundFeature(GroundClass.MARKING, sub_polyline(pts, s, s + dash_m), width_m, LAYER_MARKING))
     return out
 
 
@@ -819,7 +819,7 @@ def _place_along_roads(cfg, rng, roads: RoadGraph, occ_build: _Occupancy, occ_ro
     trees: list[Tree] = []
     lots: list[GroundFeature] = []
     slots: list[tuple[np.ndarray, float, bool]] = []
-    node_r = _node_radius(roads)
+    node_r = node_radius_m(roads)
     for e in roads.edges:
         c = e.centreline_m
         s_all = polyline_lengths_m(c)
@@ -1014,7 +1014,7 @@ def _street_lights(
     """Street light poles in the sidewalks, alternating sides, clear of carriageways and tree trunks."""
     if cfg.street_light_spacing_m <= 0:
         return np.zeros((0, 4))
-    node_r = _node_radius(roads)
+    node_r = node_radius_m(roads)
     trunks = np.array([t.xy_m for t in trees]).reshape(-1, 2)
     out = []
     for e in roads.edges:
