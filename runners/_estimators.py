@@ -55,6 +55,7 @@ __all__ = [
     "add_common_arguments",
     "run_drive",
     "print_tables",
+    "run_command",
     "build_estimator",
     "prepare_inputs",
     "run_named",
@@ -611,3 +612,13 @@ def print_tables(runs: Sequence[EstimatorRun], inputs: RunInputs) -> None:
     if len(inputs.held_out_t_s):
         print(f"\nheld-out epochs only ({len(inputs.held_out_t_s)}):")
         print(format_table(runs, held_out=True))
+
+
+def run_command(args, cfg: RunConfigs, command: str, json_name: str) -> int:
+    """The body of ``geoloc track|smooth|compare``: runs ``cfg`` on ``args.drive``, prints the tables and writes
+    ``args.out`` (the trajectories, ``json_name`` and pictures). Returns the exit status 0."""
+    drive, inputs, runs = run_drive(args.drive, args.sequence, cfg, not args.no_progress)
+    print_tables(runs, inputs)
+    context = {"drive": drive.name, "command": command, "profile": cfg.profile}
+    write_outputs(args.out, runs, inputs, json_name, context)
+    return 0

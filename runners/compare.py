@@ -3,15 +3,7 @@ iSAM2, batch); prints the table, writes OUT/comparison.json, OUT/<estimator>.tum
 
 from __future__ import annotations
 
-from runners._estimators import (
-    ESTIMATORS,
-    add_common_arguments,
-    load_run_configs,
-    overrides_of,
-    print_tables,
-    run_drive,
-    write_outputs,
-)
+from runners._estimators import ESTIMATORS, add_common_arguments, load_run_configs, overrides_of, run_command
 
 
 def register(subparsers) -> None:
@@ -50,8 +42,4 @@ def run(args) -> int:
             raise ValueError(f"--config {item!r}: expected NAME=FILE with NAME one of {ESTIMATORS}")
         files[name] = path
     cfg = load_run_configs(names, overrides_of(args), args.profile, files)
-    drive, inputs, runs = run_drive(args.drive, args.sequence, cfg, not args.no_progress)
-    print_tables(runs, inputs)
-    context = {"drive": drive.name, "command": "compare", "profile": cfg.profile}
-    write_outputs(args.out, runs, inputs, "comparison.json", context)
-    return 0
+    return run_command(args, cfg, "compare", "comparison.json")

@@ -3,14 +3,7 @@ OUT/metrics.json and pictures."""
 
 from __future__ import annotations
 
-from runners._estimators import (
-    add_common_arguments,
-    load_run_configs,
-    overrides_of,
-    print_tables,
-    run_drive,
-    write_outputs,
-)
+from runners._estimators import add_common_arguments, load_run_configs, overrides_of, run_command
 
 
 def register(subparsers) -> None:
@@ -28,8 +21,4 @@ def register(subparsers) -> None:
 def run(args) -> int:
     files = {"batch": args.config} if args.config else {}
     cfg = load_run_configs(["batch"], overrides_of(args), args.profile, files, default="batch")
-    drive, inputs, runs = run_drive(args.drive, args.sequence, cfg, not args.no_progress)
-    print_tables(runs, inputs)
-    context = {"drive": drive.name, "command": "smooth", "profile": cfg.profile}
-    write_outputs(args.out, runs, inputs, "metrics.json", context)
-    return 0
+    return run_command(args, cfg, "smooth", "metrics.json")

@@ -3,14 +3,7 @@ also the fixed-lag smoothed trajectory). Writes OUT/<row>.tum, OUT/metrics.json 
 
 from __future__ import annotations
 
-from runners._estimators import (
-    add_common_arguments,
-    load_run_configs,
-    overrides_of,
-    print_tables,
-    run_drive,
-    write_outputs,
-)
+from runners._estimators import add_common_arguments, load_run_configs, overrides_of, run_command
 
 ONLINE = ("ekf", "isam2", "imu_only")
 
@@ -32,8 +25,4 @@ def run(args) -> int:
     name = args.estimator
     files = {name: args.config} if args.config else {}
     cfg = load_run_configs([name], overrides_of(args), args.profile, files, default=name)
-    drive, inputs, runs = run_drive(args.drive, args.sequence, cfg, not args.no_progress)
-    print_tables(runs, inputs)
-    context = {"drive": drive.name, "command": "track", "profile": cfg.profile}
-    write_outputs(args.out, runs, inputs, "metrics.json", context)
-    return 0
+    return run_command(args, cfg, "track", "metrics.json")
