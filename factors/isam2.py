@@ -147,14 +147,19 @@ class Isam2Estimator(Estimator):
         self.update_times_s.append(time.perf_counter() - t0)
         self.update_cpu_times_s.append(time.process_time() - c0)
 
-    def _read_current(self, k: int, cov_fallback: np.ndarray | None) -> StateEstimate:
+    def _estimate_at(self, k: int) -> NavEstimate:
+        """The smoother's current estimate of state ``k``."""
         s = self._smoother
-        state = NavEstimate(
+        return NavEstimate(
             self._t_s[k],
             s.calculateEstimatePose3(X(k)),
             np.asarray(s.calculateEstimateVector(V(k))),
             s.calculateEstimateConstantBias(B(k)),
         )
+
+    def _read_current(self, k: int, cov_fallback: np.ndarray | None) -> StateEstimate:
+        s = self._smoother
+        state = self._estimate_at(k)
         cov_pose = None
         if self.cfg.isam2.causal_covariance:
             cov_pose = np.asarray(s.marginalCovariance(X(k)))
@@ -168,12 +173,7 @@ class Isam2Estimator(Estimator):
 
     def _window_state(self, k: int, covariance: bool = True) -> StateEstimate:
         s = self._smoother
-        state = NavEstimate(
-            self._t_s[k],
-            s.calculateEstimatePose3(X(k)),
-            np.asarray(s.calculateEstimateVector(V(k))),
-            s.calculateEstimateConstantBias(B(k)),
-        )
+        state = self._estimate_at(k)
         cov = np.asarray(s.marginalCovariance(X(k))) if covariance else None
         return state.to_state(cov, self._causal[k].cov_xy_yaw)  # no marginal: the causal covariance
 
