@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from geoloc.geometry import rot_z
 from geoloc.io.atomic import write_text_atomic
 from geoloc.sim.aerial_render import render_aerial_tiles
 from geoloc.sim.town import generate_town
@@ -48,8 +49,7 @@ def pinhole_dirs(w: int, h: int, f_px: float, yaw_rad: float) -> np.ndarray:
     z = -(v - (h - 1) / 2) / f_px
     d = np.stack([x, y, z], -1).reshape(-1, 3)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    return d @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]).T
+    return d @ rot_z(yaw_rad).T
 
 
 def fisheye_dirs(size: int, yaw_rad: float) -> np.ndarray:
@@ -63,8 +63,7 @@ def fisheye_dirs(size: int, yaw_rad: float) -> np.ndarray:
     side = -np.sin(theta) * np.cos(phi)
     up = -np.sin(theta) * np.sin(phi)
     d = np.stack([fwd, side, up], -1)
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    return d @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]).T
+    return d @ rot_z(yaw_rad).T
 
 
 def camera_dirs() -> np.ndarray:
@@ -90,11 +89,6 @@ def poses(world: World, n: int, rng: np.random.Generator) -> list[tuple[np.ndarr
         d = lane[i + 1] - lane[i - 1]
         out.append((lane[i], math.atan2(d[1], d[0])))
     return out
-
-
-def rot_z(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
 
 
 def bench_style(style: str, n_frames: int, seed: int) -> dict:

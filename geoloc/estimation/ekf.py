@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
-from geoloc.geometry import yaw_of_R
+from geoloc.geometry import T_from_xy_yaw, yaw_of_R
 from geoloc.types import ImuSamples, PoseMeasurement
 
 __all__ = ["EkfConfig", "EkfEstimator", "ImuOnlyEkf", "ctra_step", "chi2_quantile", "STATE_NAMES"]
@@ -409,9 +409,8 @@ class EkfEstimator(Estimator):
         self.stats["resets"] += 1
 
     def _estimate(self, t_s: float, x: np.ndarray, P: np.ndarray) -> StateEstimate:
-        c, s = math.cos(x[2]), math.sin(x[2])
-        T = np.array([[c, -s, 0.0, x[0]], [s, c, 0.0, x[1]], [0.0, 0.0, 1.0, self._z_m], [0.0, 0.0, 0.0, 1.0]])
-        return StateEstimate(t_s, T, P[:3, :3].copy(), np.array([x[3] * c, x[3] * s, 0.0]))
+        T = T_from_xy_yaw(x[0], x[1], x[2], self._z_m)
+        return StateEstimate(t_s, T, P[:3, :3].copy(), np.array([x[3] * T[0, 0], x[3] * T[1, 0], 0.0]))
 
 
 class ImuOnlyEkf(EkfEstimator):

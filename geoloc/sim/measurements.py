@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from geoloc.geometry import rot_z
 from geoloc.metrics import interpolate_poses
 from geoloc.sim.motion import VehicleMotion
 from geoloc.types import PoseMeasurement, PoseSeries
@@ -19,8 +20,7 @@ def measurement_cov(sigma_xy_m: float, sigma_yaw_rad: float | None, yaw_rad: flo
     Returns:
         shape (3, 3), or (2, 2) when ``sigma_yaw_rad`` is None.
     """
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    R = np.array([[c, -s], [s, c]])
+    R = rot_z(yaw_rad)[:2, :2]
     cov_xy = R @ np.diag([(along_factor * sigma_xy_m) ** 2, sigma_xy_m**2]) @ R.T
     if sigma_yaw_rad is None:
         return cov_xy
