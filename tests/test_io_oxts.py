@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from geoloc.geo import GeoAnchor, LocalFrame
-from geoloc.geometry import make_T, rot_x, rot_y, rpy_to_R
+from geoloc.geometry import make_T, rot_x, rot_y, rpy_to_R, yaw_of_R
 from geoloc.io.kitti_common import (
     KittiFormatError,
     format_kitti_timestamp,
@@ -98,7 +98,7 @@ def test_real_record_pose():
     np.testing.assert_allclose(T[:3, 3], 0.0, atol=1e-9)
     np.testing.assert_allclose(T[:3, :3], rpy_to_R(rec.roll_rad, rec.pitch_rad, rec.yaw_rad), atol=1e-15)
     # the body x axis points where the vehicle goes (velocity east/north) to within 2 degrees
-    heading_rad = np.arctan2(T[1, 0], T[0, 0])
+    heading_rad = yaw_of_R(T[:3, :3])
     course_rad = np.arctan2(rec.vn_mps, rec.ve_mps)
     assert abs(np.angle(np.exp(1j * (heading_rad - course_rad)))) < np.radians(2.0)
 
@@ -164,7 +164,7 @@ def test_poses_to_oxts_round_trip():
     np.testing.assert_allclose(level.accel_mps2, np.einsum("nij,nj->ni", rot_y(pitch) @ rot_x(roll), acc), atol=1e-12)
     for r, vi, Ti in zip(parsed, v, T, strict=True):
         assert (r.ve_mps, r.vn_mps, r.vu_mps) == pytest.approx(tuple(vi), abs=1e-12)
-        yaw = np.arctan2(Ti[1, 0], Ti[0, 0])
+        yaw = yaw_of_R(Ti[:3, :3])
         assert r.vf_mps == pytest.approx(np.cos(yaw) * vi[0] + np.sin(yaw) * vi[1], abs=1e-9)
         assert r.vl_mps == pytest.approx(-np.sin(yaw) * vi[0] + np.cos(yaw) * vi[1], abs=1e-9)
 

@@ -11,7 +11,7 @@ import pytest
 
 from geoloc.aerial.tiles import TileSource
 from geoloc.geo import LocalFrame
-from geoloc.geometry import inv_T, transform_points
+from geoloc.geometry import inv_T, transform_points, yaw_of_R
 from geoloc.io.images import read_image
 from geoloc.io.kitti360 import read_kitti360_drive
 from geoloc.sim.drive import load_simulation_config, plan_drive, simulate_drive
@@ -201,7 +201,7 @@ def test_noise_free_imu_integrates_to_the_ground_truth_after_60_s(tmp_path):
     gt = drive.ground_truth
     assert gt.t_s[0] == drive.imu.t_s[0]
     driven = np.sum(np.linalg.norm(np.diff(gt.T_world_body[:, :3, 3], axis=0), axis=1))
-    heading = np.unwrap(np.arctan2(gt.T_world_body[:, 1, 0], gt.T_world_body[:, 0, 0]))
+    heading = np.unwrap(yaw_of_R(gt.T_world_body[:, :3, :3]))
     assert driven > 200.0 and np.ptp(heading) > np.pi / 3  # a real drive through the town, with turns
     T_wi0 = gt.T_world_body[0] @ drive.rig.T_body_imu
     strap = integrate_imu(drive.imu, T_wi0, np.zeros(3))  # the drive starts at rest
