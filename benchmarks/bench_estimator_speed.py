@@ -132,7 +132,6 @@ def main(argv: list[str] | None = None) -> int:
         f"marginals {b['covariance_s']:.2f} s"
     )
     print(f"EKF: {result['ekf']['updates_per_s']:.0f} updates/s")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(args.out, json.dumps(result, indent=2) + "\n")
     return 0
 

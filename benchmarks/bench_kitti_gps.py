@@ -86,7 +86,6 @@ def main(argv: list[str] | None = None) -> int:
     ok = min(smoothed.values()) <= TARGET_RMSE_M
     print(f"smoothed held-out RMSE {smoothed} (target <= {TARGET_RMSE_M} m): {'PASS' if ok else 'FAIL'}")
     result["pass"] = ok
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(args.out, json.dumps(result, indent=2) + "\n")
     return 0
 

@@ -131,7 +131,6 @@ def main(argv: list[str] | None = None) -> int:
         f"with outliers {_ape(o, 'batch'):.3f} m; EKF with outliers {_ape(o, 'ekf'):.3f} m"
     )
     result["checks"] = checks
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(args.out, json.dumps(result, indent=2) + "\n")
     return 0
 
