@@ -33,8 +33,7 @@ from runners._estimators import (  # noqa: E402
     comparison_dict,
     format_table,
     load_run_configs,
-    prepare_inputs,
-    run_named,
+    run_configs,
 )
 
 EVERY_N = 10
@@ -52,10 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_run_configs(ESTIMATORS, args.overrides, args.profile)
     # the drive as `geoloc convert gtsam-kitti --every-n 10` writes it (GTSAM's GPS sigma; the profile sets 0.1 m)
     drive = gtsam_kitti_drive(every_n=EVERY_N)
-    inputs = prepare_inputs(drive, cfg.start, cfg.measurements, cfg.validation)
-    runs = []
-    for name, est_cfg in cfg.estimators.items():
-        runs.extend(run_named(name, inputs, est_cfg, cfg.metrics, progress=True))
+    inputs, runs = run_configs(drive, cfg, progress=True)
     print(f"KITTI gtsam logs: {len(inputs.measurements)} GPS fixes used, {len(inputs.held_out_t_s)} held out\n")
     print("held-out epochs:")
     print(format_table(runs, held_out=True))

@@ -54,6 +54,7 @@ __all__ = [
     "overrides_of",
     "add_common_arguments",
     "run_drive",
+    "run_configs",
     "print_tables",
     "run_command",
     "build_estimator",
@@ -592,6 +593,12 @@ def run_drive(
     from geoloc.io.drive import open_drive
 
     drive = open_drive(drive_path, sequence)
+    inputs, runs = run_configs(drive, cfg, progress)
+    return drive, inputs, runs
+
+
+def run_configs(drive: Drive, cfg: RunConfigs, progress: bool) -> tuple[RunInputs, list[EstimatorRun]]:
+    """Prepares a drive's inputs once and runs every estimator of ``cfg`` on them (in its order)."""
     inputs = prepare_inputs(drive, cfg.start, cfg.measurements, cfg.validation)
     log.info(
         "%s: %d IMU samples, %d measurements, %d epochs from t=%.3f s",
@@ -604,7 +611,7 @@ def run_drive(
     runs: list[EstimatorRun] = []
     for name, est_cfg in cfg.estimators.items():
         runs.extend(run_named(name, inputs, est_cfg, cfg.metrics, progress))
-    return drive, inputs, runs
+    return inputs, runs
 
 
 def print_tables(runs: Sequence[EstimatorRun], inputs: RunInputs) -> None:
