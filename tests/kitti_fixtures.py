@@ -286,19 +286,26 @@ def write_kitti360(
     return root
 
 
-def kitti360_world_pose(m: Motion, i: int) -> np.ndarray:
-    """T_world360_pose of step i, computed as kitti360Scripts' convertOxtsToPose + postprocessPoses do."""
-    scale = np.cos(np.radians(48.9843445))
+def devkit_translation_m(lat_deg, lon_deg, alt_m, lat0_deg, lon0_deg, alt0_m) -> np.ndarray:
+    """The KITTI devkits' convertOxtsToPose translation, written independently of geoloc: Mercator with the
+    scale of the reference latitude, relative to the reference point, shape (3,)."""
     er = 6378137.0
+    scale = np.cos(np.radians(lat0_deg))
 
     def merc(lat, lon):
         return scale * lon * np.pi * er / 180.0, scale * er * np.log(np.tan((90.0 + lat) * np.pi / 360.0))
 
+    x, y = merc(lat_deg, lon_deg)
+    x0, y0 = merc(lat0_deg, lon0_deg)
+    return np.array([x - x0, y - y0, alt_m - alt0_m])
+
+
+def kitti360_world_pose(m: Motion, i: int) -> np.ndarray:
+    """T_world360_pose of step i, computed as kitti360Scripts' convertOxtsToPose + postprocessPoses do."""
     frame = LocalFrame(GeoAnchor(LAT0_DEG, LON0_DEG, ALT0_M))
     lat, lon = frame.to_geo(m.east_m[i], m.north_m[i])
-    x, y = merc(float(lat), float(lon))
-    x0, y0 = merc(48.9843445, 8.4295857)
-    T = make_T(rpy_to_R(m.roll_rad[i], m.pitch_rad[i], m.yaw_rad[i]), [x - x0, y - y0, ALT0_M + m.up_m[i]])
+    t = devkit_translation_m(float(lat), float(lon), ALT0_M + m.up_m[i], 48.9843445, 8.4295857, 0.0)
+    T = make_T(rpy_to_R(m.roll_rad[i], m.pitch_rad[i], m.yaw_rad[i]), t)
     return T @ np.diag([1.0, -1.0, -1.0, 1.0])
 
 

@@ -6,6 +6,7 @@ import dataclasses
 from datetime import UTC, datetime
 from pathlib import Path
 
+import kitti_fixtures as kf
 import numpy as np
 import pytest
 
@@ -106,19 +107,6 @@ def test_real_record_pose():
 # ---------------------------------------------------------------- the conversion and its inverse
 
 
-def _devkit_translation(lat_deg, lon_deg, alt_m, lat0_deg, lon0_deg, alt0_m):
-    """kitti devkit convertOxtsToPose: Mercator with the scale of the first latitude, relative to the first."""
-    er = 6378137.0
-    scale = np.cos(np.radians(lat0_deg))
-
-    def merc(lat, lon):
-        return scale * lon * np.pi * er / 180.0, scale * er * np.log(np.tan((90.0 + lat) * np.pi / 360.0))
-
-    x, y = merc(lat_deg, lon_deg)
-    x0, y0 = merc(lat0_deg, lon0_deg)
-    return np.array([x - x0, y - y0, alt_m - alt0_m])
-
-
 def _record(lat, lon, alt, roll, pitch, yaw) -> OxtsRecord:
     return OxtsRecord(lat, lon, alt, roll, pitch, yaw, *([0.0] * 19), 4, 8, 5, 5, 5)
 
@@ -128,7 +116,7 @@ def test_oxts_to_poses_matches_the_devkit():
     recs = [first, _record(49.009, 8.41, 112.5, 0.01, -0.02, 1.2), _record(48.95, 8.5, 100.0, -0.1, 0.05, -3.0)]
     T = oxts_to_poses(recs, LocalFrame(anchor_from_oxts(first)))
     for rec, Ti in zip(recs, T, strict=True):
-        expected = _devkit_translation(rec.lat_deg, rec.lon_deg, rec.alt_m, 49.0, 8.4, 110.0)
+        expected = kf.devkit_translation_m(rec.lat_deg, rec.lon_deg, rec.alt_m, 49.0, 8.4, 110.0)
         np.testing.assert_allclose(Ti[:3, 3], expected, atol=1e-6)
         R = rot_x(rec.roll_rad)
         R = np.array(
