@@ -30,7 +30,7 @@ def data():
 def test_clean_inputs_pass_unchanged(data):
     _, imu, meas = data
     v = validate_inputs(imu, meas)
-    assert v.measurements == tuple(meas) and v.warnings == () and v.imu_gaps == ()
+    assert v.measurements == tuple(meas) and v.warnings == () and v.imu_gaps_s == ()
     np.testing.assert_array_equal(v.imu.t_s, imu.t_s)
 
 
@@ -71,7 +71,7 @@ def test_imu_gaps_warn_and_are_bridged_or_refused(data, caplog):
     gappy = ImuSamples(imu.t_s[keep], imu.accel_mps2[keep], imu.gyro_radps[keep])
     with caplog.at_level(logging.WARNING, logger="geoloc.estimation.validate"):
         v = validate_inputs(gappy, meas, source="drive")
-    assert len(v.imu_gaps) == 1 and v.imu_gaps[0][0] < 20.0 < 21.5 < v.imu_gaps[0][1]
+    assert len(v.imu_gaps_s) == 1 and v.imu_gaps_s[0][0] < 20.0 < 21.5 < v.imu_gaps_s[0][1]
     assert "1 IMU gap(s) over 0.5 s" in caplog.text and "bridges" in v.warnings[0]
     assert len(v.measurements) == len(meas)  # measurements inside the gap are kept
     with pytest.raises(InputError, match="IMU gap"):

@@ -59,7 +59,7 @@ class ValidatedInputs:
     Attributes:
         imu: the IMU samples (unchanged).
         measurements: time-ordered, inside the IMU's span.
-        imu_gaps: (start_s, end_s) of every IMU gap longer than the limit.
+        imu_gaps_s: (start_s, end_s) of every IMU gap longer than the limit.
         dropped_before: measurements dropped for lying before the first IMU sample.
         dropped_after: measurements dropped for lying after the last IMU sample.
         warnings: the warnings issued.
@@ -67,7 +67,7 @@ class ValidatedInputs:
 
     imu: ImuSamples
     measurements: tuple[PoseMeasurement, ...]
-    imu_gaps: tuple[tuple[float, float], ...]
+    imu_gaps_s: tuple[tuple[float, float], ...]
     dropped_before: int
     dropped_after: int
     warnings: tuple[str, ...]
