@@ -212,7 +212,7 @@ def _snap(predicted: NavEstimate, measurement: PoseMeasurement | None) -> NavEst
     """The initial value at an epoch: the prediction, moved to the measured position (and yaw when measured)."""
     if measurement is None:
         return predicted
-    T = predicted.pose.matrix().copy()
+    T = predicted.pose_world_body.matrix().copy()
     T[:2, 3] = measurement.xy_m
     if measurement.has_yaw:
         dyaw = float(measurement.yaw_rad) - float(yaw_of_R(T[:3, :3]))

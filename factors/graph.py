@@ -34,24 +34,24 @@ class NavEstimate:
 
     Attributes:
         t_s: time, seconds.
-        pose: ``T_world_body`` as gtsam.Pose3.
+        pose_world_body: ``T_world_body`` as gtsam.Pose3.
         velocity_world_mps: shape (3,).
         bias: gtsam.imuBias.ConstantBias.
     """
 
     t_s: float
-    pose: gtsam.Pose3
+    pose_world_body: gtsam.Pose3
     velocity_world_mps: np.ndarray
     bias: gtsam.imuBias.ConstantBias
 
     def predict(self, pim, t_s: float) -> NavEstimate:
         """Propagates through a preintegrated measurement (``NavState.predict``) to ``t_s``; the bias is kept."""
-        nav = pim.predict(gtsam.NavState(self.pose, self.velocity_world_mps), self.bias)
+        nav = pim.predict(gtsam.NavState(self.pose_world_body, self.velocity_world_mps), self.bias)
         return NavEstimate(t_s, nav.pose(), np.asarray(nav.velocity()), self.bias)
 
     def to_state(self, cov_pose: np.ndarray | None, fallback_cov_xy_yaw: np.ndarray | None = None) -> StateEstimate:
         """As the interface's StateEstimate; ``cov_pose`` is the Pose3 tangent covariance (6, 6) or None."""
-        T = self.pose.matrix()
+        T = self.pose_world_body.matrix()
         if cov_pose is not None:
             cov = xy_yaw_cov_of_pose_cov(cov_pose, T[:3, :3])
         elif fallback_cov_xy_yaw is not None:
@@ -110,8 +110,8 @@ class GraphBuilder:
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.CombinedImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k), pim))
         if measurement is not None:
-            graph.add(self.measurement_factor(k, measurement, predicted.pose.z()))
-        for f in self.constraint_factors(k, predicted.pose.rotation().matrix()):
+            graph.add(self.measurement_factor(k, measurement, predicted.pose_world_body.z()))
+        for f in self.constraint_factors(k, predicted.pose_world_body.rotation().matrix()):
             graph.add(f)
         return graph
 
@@ -129,7 +129,7 @@ class GraphBuilder:
 
 def insert_state(values: gtsam.Values, k: int, state: NavEstimate) -> None:
     """Inserts X(k), V(k), B(k)."""
-    values.insert(X(k), state.pose)
+    values.insert(X(k), state.pose_world_body)
     values.insert(V(k), np.asarray(state.velocity_world_mps, np.float64))
     values.insert(B(k), state.bias)
 

@@ -83,7 +83,7 @@ class Isam2Estimator(Estimator):
         self._imu.integrate_to(pim, t_s, consume=False)
         pred = self._last.predict(pim, t_s)
         dt = t_s - self._last.t_s
-        R = self._last.pose.rotation().matrix()
+        R = self._last.pose_world_body.rotation().matrix()
         Q = np.asarray(pim.preintMeasCov())[:6, :6]  # [rot, pos] in the last body frame
         cov = self._last_cov_xy_yaw + xy_yaw_cov_of_pose_cov(Q, R)
         cov[:2, :2] += dt**2 * self._last_cov_vel[:2, :2]
@@ -229,7 +229,7 @@ class Isam2Estimator(Estimator):
         cov_vel = inflation * getattr(self, "_last_cov_vel", np.eye(3)) + 1e-6 * np.eye(3)
         pcfg = self.cfg.graph.prior
         graph = gtsam.NonlinearFactorGraph()
-        graph.add(gtsam.PriorFactorPose3(X(k), last.pose, gtsam.noiseModel.Gaussian.Covariance(cov_pose)))
+        graph.add(gtsam.PriorFactorPose3(X(k), last.pose_world_body, gtsam.noiseModel.Gaussian.Covariance(cov_pose)))
         graph.add(gtsam.PriorFactorVector(V(k), last.velocity_world_mps, gtsam.noiseModel.Gaussian.Covariance(cov_vel)))
         bias_sigmas = [pcfg.accel_bias_sigma_mps2] * 3 + [pcfg.gyro_bias_sigma_radps] * 3
         graph.add(gtsam.PriorFactorConstantBias(B(k), last.bias, diagonal_sigmas(bias_sigmas)))
