@@ -24,6 +24,8 @@ from functools import cached_property
 import numpy as np
 from pyproj import Transformer
 
+from geoloc.geometry import wrap_angle_rad
+
 __all__ = [
     "EARTH_RADIUS_M",
     "GeoAnchor",
@@ -56,7 +58,7 @@ def yaw_rad_to_bearing_deg(yaw_rad):
 def bearing_deg_to_yaw_rad(bearing_deg):
     """Inverse of :func:`yaw_rad_to_bearing_deg`; returns yaw wrapped to [-pi, pi)."""
     yaw = np.radians(90.0 - np.asarray(bearing_deg, dtype=np.float64))
-    return (yaw + np.pi) % (2.0 * np.pi) - np.pi
+    return wrap_angle_rad(yaw)
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,7 @@ from geoloc.aerial.tiles import (
     write_tile,
 )
 from geoloc.geo import EARTH_RADIUS_M, meters_per_pixel
+from geoloc.geometry import wrap_angle_rad
 
 __all__ = ["TileRenderer", "render_tiles", "import_georeferenced_image", "native_zoom"]
 
@@ -209,7 +210,7 @@ def import_georeferenced_image(
     def render(x: int, y: int, lat_deg: np.ndarray, lon_deg: np.ndarray):
         lat = np.radians(lat_deg)
         north_m = EARTH_RADIUS_M * (lat - lat0_rad)
-        dlon = (np.radians(lon_deg) - lon0_rad + math.pi) % (2.0 * math.pi) - math.pi
+        dlon = wrap_angle_rad(np.radians(lon_deg) - lon0_rad)
         east_m = EARTH_RADIUS_M * np.cos(lat)[:, None] * dlon[None, :]
         map_u = (A_src_en[0, 0] * east_m + A_src_en[0, 1] * north_m[:, None] + A_src_en[0, 2]).astype(np.float32)
         map_v = (A_src_en[1, 0] * east_m + A_src_en[1, 1] * north_m[:, None] + A_src_en[1, 2]).astype(np.float32)

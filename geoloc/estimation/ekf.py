@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
-from geoloc.geometry import T_from_xy_yaw, yaw_of_R
+from geoloc.geometry import T_from_xy_yaw, wrap_angle_rad, yaw_of_R
 from geoloc.types import ImuSamples, PoseMeasurement
 
 __all__ = ["EkfConfig", "EkfEstimator", "ImuOnlyEkf", "ctra_step", "chi2_quantile", "STATE_NAMES"]
@@ -372,7 +372,7 @@ class EkfEstimator(Estimator):
         z = m.z
         y = z - self._x[:d]
         if d == 3:
-            y[2] = (y[2] + math.pi) % (2 * math.pi) - math.pi
+            y[2] = wrap_angle_rad(y[2])
         P = self._P
         S = P[:d, :d] + m.cov
         S_inv = np.linalg.inv(S)
@@ -386,7 +386,7 @@ class EkfEstimator(Estimator):
         self._t_accepted = m.t_s
         K = P[:, :d] @ S_inv
         self._x = self._x + K @ y
-        self._x[2] = (self._x[2] + math.pi) % (2 * math.pi) - math.pi
+        self._x[2] = wrap_angle_rad(self._x[2])
         IKH = np.eye(_N)
         IKH[:, :d] -= K
         self._P = IKH @ P @ IKH.T + K @ m.cov @ K.T  # Joseph form

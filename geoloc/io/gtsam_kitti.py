@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geoloc.geometry import T_from_xy_yaw, make_T, rpy_to_R
+from geoloc.geometry import T_from_xy_yaw, make_T, rpy_to_R, wrap_angle_rad
 from geoloc.io.generic_csv import read_numeric_table, write_generic_drive
 from geoloc.types import Drive, ImuSamples, PoseMeasurement, PoseSeries
 
@@ -257,7 +257,7 @@ def yaw_from_motion(t_s: np.ndarray, xy_m: np.ndarray, min_chord_m: float = 1.0)
         raise ValueError(f"yaw_from_motion: the track never moves by {min_chord_m} m; its yaw is unobservable")
     yaw_valid = np.unwrap(np.arctan2(chord[valid, 1], chord[valid, 0]))
     yaw = np.interp(t, t[valid], yaw_valid)
-    return (yaw + np.pi) % (2.0 * np.pi) - np.pi
+    return wrap_angle_rad(yaw)
 
 
 def gtsam_kitti_drive(

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from geoloc.geometry import rot_z
+from geoloc.geometry import rot_z, wrap_angle_rad
 from geoloc.metrics import interpolate_poses
 from geoloc.sim.motion import VehicleMotion
 from geoloc.types import PoseMeasurement, PoseSeries
@@ -98,6 +98,6 @@ def simulate_pose_measurements(
             z[:2] += r * np.array([math.cos(a), math.sin(a)])
             if not position_only:
                 z[2] += rng.uniform(-outlier_yaw_max_rad, outlier_yaw_max_rad)
-        yaw_m = None if position_only else float((z[2] + math.pi) % (2 * math.pi) - math.pi)
+        yaw_m = None if position_only else float(wrap_angle_rad(z[2]))
         out.append(PoseMeasurement(float(t[k]), z[:2], yaw_m, cov, "sim_outlier" if is_outlier[k] else "sim"))
     return tuple(out)
