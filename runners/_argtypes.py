@@ -1,11 +1,12 @@
-"""argparse ``type=`` converters shared by the runners: finite and positive numbers, with messages that say why."""
+"""argparse helpers shared by the runners: ``type=`` converters for finite and positive numbers, with messages that
+say why, and the default action of a command whose sub-action is missing."""
 
 from __future__ import annotations
 
 import argparse
 import math
 
-__all__ = ["finite_float", "positive_float", "positive_int"]
+__all__ = ["finite_float", "help_and_fail", "positive_float", "positive_int"]
 
 
 def finite_float(text: str) -> float:
@@ -30,3 +31,9 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"{text}: must be an integer >= 1")
     return value
+
+
+def help_and_fail(parser: argparse.ArgumentParser) -> int:
+    """Prints the parser's help; returns the exit status 2 (a command given without its sub-action)."""
+    parser.print_help()
+    return 2

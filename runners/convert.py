@@ -9,7 +9,7 @@ import numpy as np
 
 from geoloc.io.gtsam_kitti import DEFAULT_GPS_SIGMA_M, convert_gtsam_kitti
 from geoloc.types import Drive
-from runners._argtypes import positive_float, positive_int
+from runners._argtypes import help_and_fail, positive_float, positive_int
 
 
 def register(subparsers) -> None:
@@ -18,7 +18,7 @@ def register(subparsers) -> None:
         help="convert other formats into a generic CSV drive",
         description="Convert other formats into a generic CSV drive (docs/formats/generic_csv.md).",
     )
-    parser.set_defaults(func=lambda args: _no_format(parser))
+    parser.set_defaults(func=lambda args: help_and_fail(parser))
     formats = parser.add_subparsers(dest="format", metavar="FORMAT")
 
     gk = formats.add_parser(
@@ -40,11 +40,6 @@ def register(subparsers) -> None:
         help=f"GPS position sigma per axis, metres (default sqrt(0.07) = {DEFAULT_GPS_SIGMA_M:.3f}, GTSAM's example)",
     )
     gk.set_defaults(func=_run_gtsam_kitti)
-
-
-def _no_format(parser: argparse.ArgumentParser) -> int:
-    parser.print_help()
-    return 2
 
 
 def _run_gtsam_kitti(args: argparse.Namespace) -> int:

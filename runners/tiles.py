@@ -11,7 +11,7 @@ import cv2
 from geoloc.aerial import TileSource, import_georeferenced_image, native_zoom
 from geoloc.io.atomic import write_bytes_atomic
 from geoloc.io.images import read_image
-from runners._argtypes import finite_float, positive_float, positive_int
+from runners._argtypes import finite_float, help_and_fail, positive_float, positive_int
 
 log = logging.getLogger("geoloc.tiles")
 
@@ -22,7 +22,7 @@ def register(subparsers) -> None:
         help="aerial tile folders: import an image, crop",
         description="Aerial imagery as a folder of XYZ Web Mercator tiles (docs/formats/tiles.md).",
     )
-    parser.set_defaults(func=lambda args: _print_help(parser))
+    parser.set_defaults(func=lambda args: help_and_fail(parser))
     sub = parser.add_subparsers(dest="tiles_command", metavar="ACTION")
 
     imp = sub.add_parser(
@@ -56,11 +56,6 @@ def _add_pose_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lon", type=finite_float, required=True, help="longitude of the centre, degrees")
     parser.add_argument("--bearing-deg", type=finite_float, default=0.0, help="bearing of up, clockwise from north")
     parser.add_argument("--mpp", type=positive_float, default=0.5, help="metres per pixel (default 0.5)")
-
-
-def _print_help(parser: argparse.ArgumentParser) -> int:
-    parser.print_help()
-    return 2
 
 
 def _run_import(args: argparse.Namespace) -> int:
