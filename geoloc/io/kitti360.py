@@ -273,13 +273,14 @@ def _split34(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # ---------------------------------------------------------------- world frames and poses
 
 
-def _move_positions(T: np.ndarray, src: LocalFrame, dst: LocalFrame, dz_m: float) -> np.ndarray:
-    """Copies of T (N, 4, 4) with positions moved from one scaled-Mercator frame to another through lat/lon."""
-    lat, lon = src.to_geo(T[:, 0, 3], T[:, 1, 3])
+def _move_positions(T_src_x: np.ndarray, src: LocalFrame, dst: LocalFrame, dz_m: float) -> np.ndarray:
+    """``T_dst_x`` (N, 4, 4): the poses ``T_src_x`` with positions moved from one scaled-Mercator frame to another
+    through lat/lon (rotations unchanged)."""
+    lat, lon = src.to_geo(T_src_x[:, 0, 3], T_src_x[:, 1, 3])
     east, north = dst.to_local(lat, lon)
-    out = T.copy()
-    out[:, 0, 3], out[:, 1, 3], out[:, 2, 3] = east, north, T[:, 2, 3] + dz_m
-    return out
+    T_dst_x = T_src_x.copy()
+    T_dst_x[:, 0, 3], T_dst_x[:, 1, 3], T_dst_x[:, 2, 3] = east, north, T_src_x[:, 2, 3] + dz_m
+    return T_dst_x
 
 
 def kitti360_world_to_local(T_world360_x: np.ndarray, frame: LocalFrame) -> np.ndarray:
