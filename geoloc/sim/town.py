@@ -27,6 +27,7 @@ import numpy as np
 
 from geoloc.config import load_config
 from geoloc.geo import GeoAnchor
+from geoloc.geometry import rot_z
 
 __all__ = [
     "GENERATOR_VERSION",
@@ -436,10 +437,10 @@ def _point_at(points_m: np.ndarray, s_all: np.ndarray, s_m: float) -> tuple[np.n
 
 
 def _rect_corners(center: np.ndarray, size: np.ndarray, yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
+    """Corners (4, 2) of a rectangle of ``size`` (length along ``yaw``, width) centred on ``center``."""
     hx, hy = 0.5 * size[0], 0.5 * size[1]
     local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
-    return local @ np.array([[c, s], [-s, c]]) + center
+    return local @ rot_z(yaw)[:2, :2].T + center
 
 
 # ------------------------------------------------------------------ occupancy (placement checks only)
