@@ -23,6 +23,7 @@ __all__ = [
     "se2_from_xy_yaw",
     "xy_yaw_of_T",
     "T_from_xy_yaw",
+    "unit_from_azimuth_elevation",
 ]
 
 
@@ -138,3 +139,10 @@ def T_from_xy_yaw(x_m, y_m, yaw_rad, z_m=0.0) -> np.ndarray:
 def xy_yaw_of_T(T_world_body: np.ndarray) -> np.ndarray:
     """The planar pose (x_m, y_m, yaw_rad) of SE(3) transforms, shape (..., 3)."""
     return np.stack([T_world_body[..., 0, 3], T_world_body[..., 1, 3], yaw_of_R(T_world_body[..., :3, :3])], axis=-1)
+
+
+def unit_from_azimuth_elevation(azimuth_rad, elevation_rad) -> np.ndarray:
+    """Unit vectors from azimuth (counter-clockwise from x in the x-y plane) and elevation (up from that plane),
+    shape (..., 3)."""
+    cos_el = np.cos(elevation_rad)
+    return np.stack([cos_el * np.cos(azimuth_rad), cos_el * np.sin(azimuth_rad), np.sin(elevation_rad)], axis=-1)

@@ -10,6 +10,7 @@ from geoloc.geometry import (
     rpy_to_R,
     se2_from_xy_yaw,
     transform_points,
+    unit_from_azimuth_elevation,
     wrap_angle_rad,
     xy_yaw_of_T,
 )
@@ -52,3 +53,14 @@ def test_planar_helpers():
 )
 def test_wrap(a, w):
     assert wrap_angle_rad(a) == pytest.approx(w)
+
+
+def test_unit_from_azimuth_elevation():
+    np.testing.assert_allclose(unit_from_azimuth_elevation(np.pi / 2, 0.0), [0.0, 1.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(unit_from_azimuth_elevation(0.3, np.pi / 2), [0.0, 0.0, 1.0], atol=1e-15)
+    az, el = np.meshgrid(np.linspace(-3, 3, 7), np.linspace(-1.5, 1.5, 5), indexing="ij")
+    d = unit_from_azimuth_elevation(az, el)
+    assert d.shape == (7, 5, 3)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=-1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.arctan2(d[..., 1], d[..., 0]), az, atol=1e-12)
+    np.testing.assert_allclose(np.arcsin(d[..., 2]), el, atol=1e-12)

@@ -23,6 +23,7 @@ from typing import Protocol
 import numpy as np
 from numba import njit, prange
 
+from geoloc.geometry import unit_from_azimuth_elevation
 from geoloc.types import Camera, LidarScan, Rig
 
 __all__ = [
@@ -194,7 +195,7 @@ def lidar_beam_directions(cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
     azimuth = np.pi - 2.0 * np.pi * frac
     elevation = np.deg2rad(np.linspace(cfg.elevation_max_deg, cfg.elevation_min_deg, cfg.n_beams))
     az, el = np.meshgrid(azimuth, elevation, indexing="ij")
-    dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1).reshape(-1, 3)
+    dirs = unit_from_azimuth_elevation(az, el).reshape(-1, 3)
     return dirs, (frac - 0.5) * cfg.sweep_period_s
 
 
@@ -233,7 +234,7 @@ class SensorSimulator:
         sun = getattr(world, "sun_dir_world", None)
         if sun is None:
             az, el = np.deg2rad(c.sun_azimuth_deg), np.deg2rad(c.sun_elevation_deg)
-            sun = [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]
+            sun = unit_from_azimuth_elevation(az, el)
         self.sun_dir_world = np.asarray(sun, float) / np.linalg.norm(sun)
 
     @property

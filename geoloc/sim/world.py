@@ -28,6 +28,7 @@ from enum import IntEnum
 import cv2
 import numpy as np
 
+from geoloc.geometry import unit_from_azimuth_elevation
 from geoloc.sim import raycast as rc
 from geoloc.sim.aerial_render import render_aerial_tiles
 from geoloc.sim.town import GroundClass, RoadGraph, Town, polyline_lengths_m, polyline_normals
@@ -493,7 +494,7 @@ class World:
             az = math.radians(-90.0 + rng.uniform(-35.0, 35.0))
             el = math.radians({"spring": 52.0, "autumn": 34.0, "early_spring": 40.0}[self.season] + rng.uniform(-5, 5))
             self.snapshot_t_s = float(rng.uniform(0.0, 3600.0))
-        self.sun_dir_world = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+        self.sun_dir_world = unit_from_azimuth_elevation(az, el)
         self._build_ground_tables(rng)
         self._rasterise_ground()
         self.parked = self._make_parked(rng)
