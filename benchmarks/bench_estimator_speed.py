@@ -31,7 +31,6 @@ from bench_sim_registration import imu_overrides, sim_drive  # noqa: E402
 from geoloc.config import load_config  # noqa: E402
 from geoloc.io.atomic import write_text_atomic  # noqa: E402
 from geoloc.sim.imu import ImuNoiseConfig  # noqa: E402
-from geoloc.types import ImuSamples  # noqa: E402
 from runners._estimators import StartConfig, build_estimator, load_estimator_config, prepare_inputs  # noqa: E402
 
 WINDOW = 100  # updates on each side of the step of interest
@@ -46,7 +45,7 @@ def drive_estimator(est, inputs, n_steps: int, desc: str) -> tuple[np.ndarray, n
     wall, cpu = np.zeros(n_steps), np.zeros(n_steps)
     for i, m in enumerate(tqdm(inputs.measurements[:n_steps], desc=desc, unit="step", leave=False)):
         k = int(np.searchsorted(imu.t_s, m.t_s, side="right"))
-        est.add_imu(ImuSamples(imu.t_s[j:k], imu.accel_mps2[j:k], imu.gyro_radps[j:k]))
+        est.add_imu(imu.rows(j, k))
         j = k
         t, c = time.perf_counter(), time.process_time()
         est.step(m.t_s, m)

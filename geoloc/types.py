@@ -275,10 +275,14 @@ class ImuSamples:
     def __len__(self) -> int:
         return len(self.t_s)
 
+    def rows(self, i0: int, i1: int) -> ImuSamples:
+        """Samples ``i0 <= i < i1`` (by index)."""
+        return ImuSamples(self.t_s[i0:i1], self.accel_mps2[i0:i1], self.gyro_radps[i0:i1])
+
     def slice_time(self, t0_s: float, t1_s: float) -> ImuSamples:
         """Samples with t0_s <= t < t1_s."""
         i0, i1 = np.searchsorted(self.t_s, [t0_s, t1_s], side="left")
-        return ImuSamples(self.t_s[i0:i1], self.accel_mps2[i0:i1], self.gyro_radps[i0:i1])
+        return self.rows(int(i0), int(i1))
 
 
 @dataclass(frozen=True, eq=False)

@@ -12,6 +12,7 @@ def test_imu_rejects_backwards_time():
         ImuSamples([0.0, 0.01, 0.005], np.zeros((3, 3)), np.zeros((3, 3)))
     imu = ImuSamples(np.arange(10) * 0.01, np.zeros((10, 3)), np.zeros((10, 3)))
     assert len(imu.slice_time(0.02, 0.05)) == 3
+    np.testing.assert_array_equal(imu.rows(2, 5).t_s, imu.t_s[2:5])
     assert not imu.t_s.flags.writeable
 
 

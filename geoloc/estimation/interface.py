@@ -165,7 +165,7 @@ def run_estimator(
     for t in tqdm(epochs, desc=estimator.name, unit="epoch", disable=not progress, leave=False):
         k = int(np.searchsorted(imu.t_s, t, side="right"))
         if k > j:
-            estimator.add_imu(ImuSamples(imu.t_s[j:k], imu.accel_mps2[j:k], imu.gyro_radps[j:k]))
+            estimator.add_imu(imu.rows(j, k))
             j = k
         estimator.step(float(t), by_time.get(float(t)))
     return estimator.causal_trajectory(), estimator.final_trajectory()
