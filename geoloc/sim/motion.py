@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from geoloc.geometry import make_T, rpy_to_R, wrap_angle_rad
+from geoloc.sim.town import polyline_lengths_m
 from geoloc.types import PoseSeries
 
 __all__ = [
@@ -336,7 +337,7 @@ def _resample_polyline(path_xy_m: np.ndarray, ds_m: float) -> tuple[np.ndarray, 
     seg = np.linalg.norm(np.diff(path_xy_m, axis=0), axis=1)
     keep = np.concatenate([[True], seg > 1e-9])
     p = path_xy_m[keep]
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    s = polyline_lengths_m(p)
     n = max(int(math.ceil(s[-1] / ds_m)), 3)
     s_new = np.linspace(0.0, s[-1], n + 1)
     return np.stack([np.interp(s_new, s, p[:, 0]), np.interp(s_new, s, p[:, 1])], axis=1), float(s[-1] / n)
