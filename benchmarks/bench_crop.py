@@ -69,7 +69,7 @@ def _stats(times_ms: np.ndarray) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/bench_crop.json"))
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "bench_crop.json")
     parser.add_argument("--n", type=int, default=300, help="timed crops per case (default 300)")
     parser.add_argument("--threads", type=int, default=2, help="cores to use (default 2)")
     parser.add_argument("--seed", type=int, default=0)

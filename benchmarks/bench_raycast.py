@@ -163,7 +163,7 @@ def bench_style(style: str, n_frames: int, seed: int) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="benchmarks/results/bench_raycast.json")
+    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "bench_raycast.json"))
     ap.add_argument("--frames", type=int, default=5)
     ap.add_argument("--styles", default="urban,suburban,rural")
     ap.add_argument("--seed", type=int, default=1)

@@ -124,7 +124,7 @@ def bench_drive(duration_s: float, render_every: int, seed: int, keep: Path | No
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="benchmarks/results/bench_sim.json")
+    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "bench_sim.json"))
     ap.add_argument("--frames", type=int, default=12)
     ap.add_argument("--threads", type=int, default=2, help="numba threads (the target is for 2 cores)")
     ap.add_argument("--styles", default="suburban,urban,rural")
