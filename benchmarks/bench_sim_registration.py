@@ -46,12 +46,12 @@ ROBUST = ["graph.measurement.robust=cauchy", "graph.measurement.robust_k=2.0"]
 def imu_overrides(noise: ImuNoiseConfig) -> list[str]:
     """The graph's IMU noise set to the simulator's (same units, docs/estimators.md)."""
     return [
-        f"graph.imu.accel_sigma_mps2={noise.accel_noise_density}",
-        f"graph.imu.gyro_sigma_radps={noise.gyro_noise_density}",
-        f"graph.imu.accel_bias_rw_sigma_mps2={noise.accel_bias_random_walk}",
-        f"graph.imu.gyro_bias_rw_sigma_radps={noise.gyro_bias_random_walk}",
-        f"graph.prior.accel_bias_sigma_mps2={3 * noise.accel_bias_sigma}",
-        f"graph.prior.gyro_bias_sigma_radps={3 * noise.gyro_bias_sigma}",
+        f"graph.imu.accel_noise_density_mps2_rthz={noise.accel_noise_density_mps2_rthz}",
+        f"graph.imu.gyro_noise_density_radps_rthz={noise.gyro_noise_density_radps_rthz}",
+        f"graph.imu.accel_bias_rw_mps2_rts={noise.accel_bias_rw_mps2_rts}",
+        f"graph.imu.gyro_bias_rw_radps_rts={noise.gyro_bias_rw_radps_rts}",
+        f"graph.prior.accel_bias_sigma_mps2={3 * noise.accel_bias_sigma_mps2}",
+        f"graph.prior.gyro_bias_sigma_radps={3 * noise.gyro_bias_sigma_radps}",
     ]
 
 

@@ -1,7 +1,8 @@
 """Config schemas of the GTSAM estimators (loaded by ``geoloc.config.load_config``; YAML in configs/estimators/).
 
-Sigmas of white noise are continuous-time densities, as GTSAM's preintegration expects them: accelerometer
-(m/s^2)/sqrt(Hz), gyroscope (rad/s)/sqrt(Hz), bias random walks (m/s^2)/sqrt(s) and (rad/s)/sqrt(s).
+IMU white noise is given as continuous-time densities, as GTSAM's preintegration expects them: accelerometer
+(m/s^2)/sqrt(Hz), gyroscope (rad/s)/sqrt(Hz), bias random walks (m/s^2)/sqrt(s) and (rad/s)/sqrt(s) (names as in
+docs/CONVENTIONS.md, "Units and names").
 """
 
 from __future__ import annotations
@@ -26,20 +27,22 @@ class ImuPreintegrationConfig:
     """IMU noise as the estimator assumes it (defaults: the KITTI OXTS RT3003 figures of gtsam's example data).
 
     Attributes:
-        accel_sigma_mps2: accelerometer white-noise density, (m/s^2)/sqrt(Hz).
-        gyro_sigma_radps: gyroscope white-noise density, (rad/s)/sqrt(Hz).
-        accel_bias_rw_sigma_mps2: accelerometer bias random walk, (m/s^2)/sqrt(s).
-        gyro_bias_rw_sigma_radps: gyroscope bias random walk, (rad/s)/sqrt(s).
-        integration_sigma_m: GTSAM's integration uncertainty (position from velocity), m/sqrt(Hz).
+        accel_noise_density_mps2_rthz: accelerometer white-noise density, (m/s^2)/sqrt(Hz).
+        gyro_noise_density_radps_rthz: gyroscope white-noise density, (rad/s)/sqrt(Hz).
+        accel_bias_rw_mps2_rts: accelerometer bias random walk, (m/s^2)/sqrt(s).
+        gyro_bias_rw_radps_rts: gyroscope bias random walk, (rad/s)/sqrt(s).
+        integration_noise_density_mps_rthz: GTSAM's integration uncertainty, (m/s)/sqrt(Hz): white noise on the
+            velocity integrated into position; its square is ``setIntegrationCovariance``, which GTSAM multiplies
+            by dt into the position covariance (so the position error grows as this figure times sqrt(t)).
         gravity_mps2: magnitude of gravity; the world frame is z up (``MakeSharedU``).
         max_gap_s: a gap between IMU samples longer than this is logged (and bridged by holding the last sample).
     """
 
-    accel_sigma_mps2: float = 0.01
-    gyro_sigma_radps: float = 0.000175
-    accel_bias_rw_sigma_mps2: float = 0.000167
-    gyro_bias_rw_sigma_radps: float = 2.91e-6
-    integration_sigma_m: float = 1e-4
+    accel_noise_density_mps2_rthz: float = 0.01
+    gyro_noise_density_radps_rthz: float = 0.000175
+    accel_bias_rw_mps2_rts: float = 0.000167
+    gyro_bias_rw_radps_rts: float = 2.91e-6
+    integration_noise_density_mps_rthz: float = 1e-4
     gravity_mps2: float = 9.81
     max_gap_s: float = 0.5
 

@@ -32,11 +32,11 @@ def preintegration_params(cfg: ImuPreintegrationConfig, T_body_imu: np.ndarray |
     """
     p = gtsam.PreintegrationCombinedParams.MakeSharedU(cfg.gravity_mps2)
     eye = np.eye(3)
-    p.setAccelerometerCovariance(eye * cfg.accel_sigma_mps2**2)
-    p.setGyroscopeCovariance(eye * cfg.gyro_sigma_radps**2)
-    p.setIntegrationCovariance(eye * cfg.integration_sigma_m**2)
-    p.setBiasAccCovariance(eye * cfg.accel_bias_rw_sigma_mps2**2)
-    p.setBiasOmegaCovariance(eye * cfg.gyro_bias_rw_sigma_radps**2)
+    p.setAccelerometerCovariance(eye * cfg.accel_noise_density_mps2_rthz**2)
+    p.setGyroscopeCovariance(eye * cfg.gyro_noise_density_radps_rthz**2)
+    p.setIntegrationCovariance(eye * cfg.integration_noise_density_mps_rthz**2)
+    p.setBiasAccCovariance(eye * cfg.accel_bias_rw_mps2_rts**2)
+    p.setBiasOmegaCovariance(eye * cfg.gyro_bias_rw_radps_rts**2)
     p.setOmegaCoriolis(np.zeros(3))
     if T_body_imu is not None and not np.allclose(T_body_imu, np.eye(4), atol=1e-12):
         p.setBodyPSensor(gtsam.Pose3(np.asarray(T_body_imu, np.float64)))

@@ -43,7 +43,7 @@ def load_config(
     Args:
         schema: a dataclass type.
         path: YAML file; a relative path that does not exist is looked up in :func:`config_dir`.
-        overrides: e.g. ``["imu.accel_sigma_mps2=0.02", "gate_sigma=5"]``.
+        overrides: e.g. ``["imu.accel_noise_density_mps2_rthz=0.02", "gate_sigma=5"]``.
 
     Returns:
         An instance of ``schema``.

@@ -42,11 +42,11 @@ def test_metadata_values_from_file():
     assert np.array_equal(meta.T_body_imu, np.eye(4)) and meta.imu_is_body  # BodyP = 0 0 0 0 0 0
     assert np.all(raw[:6] == 0)
     got = (
-        meta.accel_sigma_mps2,
-        meta.gyro_sigma_radps,
-        meta.integration_sigma_m,
-        meta.accel_bias_sigma_mps2,
-        meta.gyro_bias_sigma_radps,
+        meta.accel_noise_density_mps2_rthz,
+        meta.gyro_noise_density_radps_rthz,
+        meta.integration_noise_density_mps_rthz,
+        meta.accel_bias_rw_per_sample_sigma_mps2,
+        meta.gyro_bias_rw_per_sample_sigma_radps,
     )
     assert got == tuple(raw[6:11])
     assert meta.average_dt_s == raw[11]

@@ -44,10 +44,10 @@ def graph_config_for(noise: ImuNoiseConfig, **constraints) -> GraphConfig:
     """The graph config whose IMU noise is the simulator's."""
     cfg = GraphConfig(
         imu=ImuPreintegrationConfig(
-            accel_sigma_mps2=noise.accel_noise_density,
-            gyro_sigma_radps=noise.gyro_noise_density,
-            accel_bias_rw_sigma_mps2=noise.accel_bias_random_walk,
-            gyro_bias_rw_sigma_radps=noise.gyro_bias_random_walk,
+            accel_noise_density_mps2_rthz=noise.accel_noise_density_mps2_rthz,
+            gyro_noise_density_radps_rthz=noise.gyro_noise_density_radps_rthz,
+            accel_bias_rw_mps2_rts=noise.accel_bias_rw_mps2_rts,
+            gyro_bias_rw_radps_rts=noise.gyro_bias_rw_radps_rts,
         )
     )
     for k, v in constraints.items():
@@ -173,7 +173,8 @@ def test_isam2_on_real_kitti_gps_logs():
     i0 = int(np.searchsorted(gt.t_s, drive.imu.t_s[0]))  # first GPS epoch inside the IMU log
     n = 120
     cfg = Isam2EstimatorConfig(isam2=Isam2Config(lag_s=30.0))
-    cfg.graph.imu.gyro_sigma_radps = 2e-3  # the example's figure is too small for these logs (docs/estimators.md)
+    # the example's figure is too small for these logs (docs/estimators.md)
+    cfg.graph.imu.gyro_noise_density_radps_rthz = 2e-3
     initial = InitialState(gt.T_world_body[i0], np.diag([0.07, 0.07, np.deg2rad(5.0) ** 2]), None, 10.0)
     meas = [m for m in drive.measurements if gt.t_s[i0] < m.t_s <= gt.t_s[i0 + n]]
     est = Isam2Estimator(cfg)

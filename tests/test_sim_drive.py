@@ -192,9 +192,9 @@ def test_noise_free_imu_integrates_to_the_ground_truth_after_60_s(tmp_path):
         "sim/default.yaml",
         ["seed=4", "duration_s=60", "render_every=1000", "aerial.enabled=false", "preview=false",
          "rig.perspective_width_px=64", "rig.perspective_height_px=32", "rig.fisheye_size_px=32",
-         "sensors.lidar.n_azimuth=64", "imu.accel_noise_density=0", "imu.gyro_noise_density=0",
-         "imu.accel_bias_random_walk=0", "imu.gyro_bias_random_walk=0", "imu.accel_bias_sigma=0",
-         "imu.gyro_bias_sigma=0"],
+         "sensors.lidar.n_azimuth=64", "imu.accel_noise_density_mps2_rthz=0", "imu.gyro_noise_density_radps_rthz=0",
+         "imu.accel_bias_rw_mps2_rts=0", "imu.gyro_bias_rw_radps_rts=0", "imu.accel_bias_sigma_mps2=0",
+         "imu.gyro_bias_sigma_radps=0"],
     )  # fmt: skip
     simulate_drive(tmp_path, cfg, progress=False)
     drive = read_kitti360_drive(tmp_path, SEQ)

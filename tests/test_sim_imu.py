@@ -45,23 +45,23 @@ def test_lever_arm_and_mounting_rotation(drive):
 
 def test_noise_statistics_follow_the_gtsam_units():
     motion = random_drive_motion(2, 200.0)
-    noise = ImuNoiseConfig(accel_bias_sigma=0.0, gyro_bias_sigma=0.0)
+    noise = ImuNoiseConfig(accel_bias_sigma_mps2=0.0, gyro_bias_sigma_radps=0.0)
     clean = simulate_imu(motion)
     sim = simulate_imu_with_bias(motion, None, noise, np.random.default_rng(4))
     dt = 0.01
     white_acc = sim.samples.accel_mps2 - clean.accel_mps2 - sim.accel_bias_mps2
     white_gyr = sim.samples.gyro_radps - clean.gyro_radps - sim.gyro_bias_radps
-    assert np.std(white_acc) == pytest.approx(noise.accel_noise_density / np.sqrt(dt), rel=0.03)
-    assert np.std(white_gyr) == pytest.approx(noise.gyro_noise_density / np.sqrt(dt), rel=0.03)
+    assert np.std(white_acc) == pytest.approx(noise.accel_noise_density_mps2_rthz / np.sqrt(dt), rel=0.03)
+    assert np.std(white_gyr) == pytest.approx(noise.gyro_noise_density_radps_rthz / np.sqrt(dt), rel=0.03)
     steps = np.diff(sim.accel_bias_mps2, axis=0)
-    assert np.std(steps) == pytest.approx(noise.accel_bias_random_walk * np.sqrt(dt), rel=0.03)
+    assert np.std(steps) == pytest.approx(noise.accel_bias_rw_mps2_rts * np.sqrt(dt), rel=0.03)
     steps = np.diff(sim.gyro_bias_radps, axis=0)
-    assert np.std(steps) == pytest.approx(noise.gyro_bias_random_walk * np.sqrt(dt), rel=0.03)
+    assert np.std(steps) == pytest.approx(noise.gyro_bias_rw_radps_rts * np.sqrt(dt), rel=0.03)
 
 
 def test_turn_on_bias_and_rate():
     motion = random_drive_motion(2, 20.0)
-    noise = ImuNoiseConfig(accel_bias_sigma=0.05, gyro_bias_sigma=1e-3)
+    noise = ImuNoiseConfig(accel_bias_sigma_mps2=0.05, gyro_bias_sigma_radps=1e-3)
     b0 = np.array(
         [simulate_imu_with_bias(motion, None, noise, np.random.default_rng(s)).accel_bias_mps2[0] for s in range(200)]
     )

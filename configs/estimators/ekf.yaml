@@ -1,18 +1,18 @@
 # The paper's EKF (CTRA driven by the IMU's yaw rate and forward acceleration); schema: geoloc.estimation.ekf.EkfConfig.
 # Noise densities are continuous-time (see docs/ekf.md). The input noises are above the KITTI sensor figures on
 # purpose: they also cover what the planar model ignores (roll/pitch rates, gravity through pitch, lever arm).
-gyro_noise_density: 1.0e-2        # rad/s/sqrt(Hz), yaw-rate input (covers banked/pitched roads)
-accel_noise_density: 0.1          # m/s^2/sqrt(Hz), forward-acceleration input
-gyro_bias_random_walk: 1.0e-5     # rad/s^2/sqrt(Hz)
-accel_bias_random_walk: 1.0e-3    # m/s^3/sqrt(Hz)
-position_random_walk: 0.02        # m/sqrt(s), side slip and other unmodelled motion
-speed_random_walk: 0.02           # m/s/sqrt(s)
-yaw_random_walk: 1.0e-4           # rad/sqrt(s)
-gyro_bias_sigma: 1.0e-3           # rad/s, initial yaw-rate bias sigma
-accel_bias_sigma: 0.05            # m/s^2, initial forward-acceleration bias sigma
-gate: true                        # Mahalanobis gate on measurements
-gate_probability: 0.9999          # chi-square quantile (3 dof for x, y, yaw; 2 for x, y)
-reset_after_s: 5.0                # a rejected measurement after 5 s without an accepted one re-initialises
-max_gap_s: 0.5                    # an IMU sample is held at most this long; then bridged (constant speed, heading)
-gap_yaw_rate_density: 0.2         # rad/s/sqrt(Hz), unknown yaw rate while bridging
-gap_accel_density: 1.0            # m/s^2/sqrt(Hz), unknown acceleration while bridging
+gyro_noise_density_radps_rthz: 1.0e-2    # (rad/s)/sqrt(Hz), yaw-rate input (covers banked/pitched roads)
+accel_noise_density_mps2_rthz: 0.1       # (m/s^2)/sqrt(Hz), forward-acceleration input
+gyro_bias_rw_radps_rts: 1.0e-5           # (rad/s)/sqrt(s)
+accel_bias_rw_mps2_rts: 1.0e-3           # (m/s^2)/sqrt(s)
+position_rw_m_rts: 0.02                  # m/sqrt(s), side slip and other unmodelled motion
+speed_rw_mps_rts: 0.02                   # (m/s)/sqrt(s)
+yaw_rw_rad_rts: 1.0e-4                   # rad/sqrt(s)
+gyro_bias_sigma_radps: 1.0e-3            # initial yaw-rate bias sigma
+accel_bias_sigma_mps2: 0.05              # initial forward-acceleration bias sigma
+gate: true                               # Mahalanobis gate on measurements
+gate_probability: 0.9999                 # chi-square quantile (3 dof for x, y, yaw; 2 for x, y)
+reset_after_s: 5.0                       # a rejected measurement after 5 s without an accepted one re-initialises
+max_gap_s: 0.5                           # an IMU sample is held at most this long, then bridged
+gap_yaw_rate_density_radps_rthz: 0.2     # (rad/s)/sqrt(Hz), unknown yaw rate while bridging
+gap_accel_density_mps2_rthz: 1.0         # (m/s^2)/sqrt(Hz), unknown acceleration while bridging

@@ -3,11 +3,11 @@
 # metadata (also geoloc.sim.imu.ImuNoiseConfig's defaults).
 graph:
   imu:
-    accel_sigma_mps2: 0.01            # (m/s^2)/sqrt(Hz)
-    gyro_sigma_radps: 1.75e-4         # (rad/s)/sqrt(Hz)
-    accel_bias_rw_sigma_mps2: 1.67e-4 # (m/s^2)/sqrt(s)
-    gyro_bias_rw_sigma_radps: 2.91e-6 # (rad/s)/sqrt(s)
-    integration_sigma_m: 1.0e-4
+    accel_noise_density_mps2_rthz: 0.01        # (m/s^2)/sqrt(Hz)
+    gyro_noise_density_radps_rthz: 1.75e-4     # (rad/s)/sqrt(Hz)
+    accel_bias_rw_mps2_rts: 1.67e-4            # (m/s^2)/sqrt(s)
+    gyro_bias_rw_radps_rts: 2.91e-6            # (rad/s)/sqrt(s)
+    integration_noise_density_mps_rthz: 1.0e-4 # (m/s)/sqrt(Hz), velocity noise integrated into position
     gravity_mps2: 9.81
     max_gap_s: 0.5                    # longer IMU gaps are logged (and bridged)
   prior:                              # first state, beyond InitialState's x, y, yaw covariance and velocity sigma

@@ -14,8 +14,8 @@ ekf: {}
 isam2:
   graph:
     imu:
-      gyro_sigma_radps: 2.0e-3        # 1.75e-4 (metadata) leaves roll/pitch residuals at 3-5 sigma
-      gyro_bias_rw_sigma_radps: 1.0e-5
+      gyro_noise_density_radps_rthz: 2.0e-3  # 1.75e-4 (metadata) leaves roll/pitch residuals at 3-5 sigma
+      gyro_bias_rw_radps_rts: 1.0e-5
     constraints:
       z_sigma_m: 1.0                  # the logs' GPS height stays within -1.9..0.7 m; online it runs away without
       roll_pitch_sigma_rad: 0.02      # city roads: body z within about 1 deg of up; bounds gravity's leak online
@@ -27,8 +27,8 @@ isam2:
 batch:
   graph:
     imu:
-      gyro_sigma_radps: 2.0e-3
-      gyro_bias_rw_sigma_radps: 1.0e-5
+      gyro_noise_density_radps_rthz: 2.0e-3
+      gyro_bias_rw_radps_rts: 1.0e-5
     constraints:
       z_sigma_m: 1.0
       nonholonomic: true              # the IMU is not at the rear axle: loose

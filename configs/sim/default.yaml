@@ -55,12 +55,12 @@ speed:                         # geoloc.sim.motion.SpeedProfileConfig
   stop_max_s: 8.0
 imu:                           # geoloc.sim.imu.ImuNoiseConfig (KITTI figures; see configs/sim/imu_noise.yaml)
   rate_hz: 100.0
-  accel_noise_density: 0.01
-  gyro_noise_density: 1.75e-4
-  accel_bias_random_walk: 1.67e-4
-  gyro_bias_random_walk: 2.91e-6
-  accel_bias_sigma: 0.005
-  gyro_bias_sigma: 2.0e-5
+  accel_noise_density_mps2_rthz: 0.01
+  gyro_noise_density_radps_rthz: 1.75e-4
+  accel_bias_rw_mps2_rts: 1.67e-4
+  gyro_bias_rw_radps_rts: 2.91e-6
+  accel_bias_sigma_mps2: 0.005
+  gyro_bias_sigma_radps: 2.0e-5
 aerial:
   enabled: true
   zoom: 19                     # ~0.2 m per pixel at 49 N (20: ~0.1 m)

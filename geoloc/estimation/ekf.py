@@ -40,17 +40,17 @@ class EkfConfig:
     """EKF settings (configs/estimators/ekf.yaml). Noise densities are continuous-time, as in docs/ekf.md.
 
     Attributes:
-        gyro_noise_density: yaw-rate input noise, rad/s/sqrt(Hz); above the sensor's own figure, since the
-            model ignores the roll and pitch rates.
-        accel_noise_density: forward-acceleration input noise, m/s^2/sqrt(Hz); above the sensor's own figure,
-            since the model ignores gravity's leak through pitch and the lever arm.
-        gyro_bias_random_walk: rad/s^2/sqrt(Hz).
-        accel_bias_random_walk: m/s^3/sqrt(Hz).
-        position_random_walk: unmodelled motion (side slip), m/sqrt(s), on x and y.
-        speed_random_walk: unmodelled speed change, m/s/sqrt(s).
-        yaw_random_walk: unmodelled heading change, rad/sqrt(s).
-        gyro_bias_sigma: initial sigma of the yaw-rate bias, rad/s (0 with zero random walk: bias not estimated).
-        accel_bias_sigma: initial sigma of the forward-acceleration bias, m/s^2.
+        gyro_noise_density_radps_rthz: yaw-rate input noise, (rad/s)/sqrt(Hz); above the sensor's own figure, since
+            the model ignores the roll and pitch rates.
+        accel_noise_density_mps2_rthz: forward-acceleration input noise, (m/s^2)/sqrt(Hz); above the sensor's own
+            figure, since the model ignores gravity's leak through pitch and the lever arm.
+        gyro_bias_rw_radps_rts: yaw-rate bias random walk, (rad/s)/sqrt(s).
+        accel_bias_rw_mps2_rts: forward-acceleration bias random walk, (m/s^2)/sqrt(s).
+        position_rw_m_rts: unmodelled motion (side slip), m/sqrt(s), on x and y.
+        speed_rw_mps_rts: unmodelled speed change, (m/s)/sqrt(s).
+        yaw_rw_rad_rts: unmodelled heading change, rad/sqrt(s).
+        gyro_bias_sigma_radps: initial sigma of the yaw-rate bias (0 with zero random walk: bias not estimated).
+        accel_bias_sigma_mps2: initial sigma of the forward-acceleration bias.
         gate: reject measurements whose Mahalanobis distance exceeds the chi-square quantile.
         gate_probability: that quantile's probability (per degrees of freedom: 3 for x, y, yaw; 2 for x, y).
         reset_after_s: a measurement rejected when none was accepted for longer than this re-initialises
@@ -58,25 +58,25 @@ class EkfConfig:
         max_gap_s: an IMU sample's input is held for at most this long; beyond it (an IMU gap) the filter
             bridges with zero inputs (constant speed and heading) and the gap noise densities below
             (docs/ekf.md, "Gaps").
-        gap_yaw_rate_density: yaw-rate input noise while bridging, rad/s/sqrt(Hz).
-        gap_accel_density: acceleration input noise while bridging, m/s^2/sqrt(Hz).
+        gap_yaw_rate_density_radps_rthz: yaw-rate input noise while bridging, (rad/s)/sqrt(Hz).
+        gap_accel_density_mps2_rthz: acceleration input noise while bridging, (m/s^2)/sqrt(Hz).
     """
 
-    gyro_noise_density: float = 1.0e-2
-    accel_noise_density: float = 0.1
-    gyro_bias_random_walk: float = 1.0e-5
-    accel_bias_random_walk: float = 1.0e-3
-    position_random_walk: float = 0.02
-    speed_random_walk: float = 0.02
-    yaw_random_walk: float = 1.0e-4
-    gyro_bias_sigma: float = 1.0e-3
-    accel_bias_sigma: float = 0.05
+    gyro_noise_density_radps_rthz: float = 1.0e-2
+    accel_noise_density_mps2_rthz: float = 0.1
+    gyro_bias_rw_radps_rts: float = 1.0e-5
+    accel_bias_rw_mps2_rts: float = 1.0e-3
+    position_rw_m_rts: float = 0.02
+    speed_rw_mps_rts: float = 0.02
+    yaw_rw_rad_rts: float = 1.0e-4
+    gyro_bias_sigma_radps: float = 1.0e-3
+    accel_bias_sigma_mps2: float = 0.05
     gate: bool = True
     gate_probability: float = 0.9999
     reset_after_s: float = 5.0
     max_gap_s: float = 0.5
-    gap_yaw_rate_density: float = 0.2
-    gap_accel_density: float = 1.0
+    gap_yaw_rate_density_radps_rthz: float = 0.2
+    gap_accel_density_mps2_rthz: float = 1.0
 
 
 # ---------------------------------------------------------------- CTRA
@@ -224,16 +224,16 @@ class EkfEstimator(Estimator):
         c = self.cfg
         self._q_diag = np.array(
             [
-                c.position_random_walk**2,
-                c.position_random_walk**2,
-                c.yaw_random_walk**2,
-                c.speed_random_walk**2,
-                c.gyro_bias_random_walk**2,
-                c.accel_bias_random_walk**2,
+                c.position_rw_m_rts**2,
+                c.position_rw_m_rts**2,
+                c.yaw_rw_rad_rts**2,
+                c.speed_rw_mps_rts**2,
+                c.gyro_bias_rw_radps_rts**2,
+                c.accel_bias_rw_mps2_rts**2,
             ]
         )
-        self._q_input = np.array([c.gyro_noise_density**2, c.accel_noise_density**2])
-        self._q_gap = np.array([c.gap_yaw_rate_density**2, c.gap_accel_density**2])
+        self._q_input = np.array([c.gyro_noise_density_radps_rthz**2, c.accel_noise_density_mps2_rthz**2])
+        self._q_gap = np.array([c.gap_yaw_rate_density_radps_rthz**2, c.gap_accel_density_mps2_rthz**2])
         self._initialized = False
 
     # ------------------------------------------------------------ interface
@@ -249,8 +249,8 @@ class EkfEstimator(Estimator):
         P = np.zeros((_N, _N))
         P[:3, :3] = np.asarray(initial.cov_xy_yaw, np.float64)
         P[3, 3] = initial.velocity_sigma_mps**2
-        P[4, 4] = self.cfg.gyro_bias_sigma**2
-        P[5, 5] = self.cfg.accel_bias_sigma**2
+        P[4, 4] = self.cfg.gyro_bias_sigma_radps**2
+        P[5, 5] = self.cfg.accel_bias_sigma_mps2**2
         self._P = P
         self._z_m = float(T[2, 3])
         self._t = float(t0_s)

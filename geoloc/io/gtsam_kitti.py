@@ -83,22 +83,24 @@ class GtsamKittiImuMetadata:
     Attributes:
         T_body_imu: IMU to body, shape (4, 4), from BodyPt{x,y,z} (metres) and BodyPr{x,y,z} (radians, composed
             as Rz(prz) Ry(pry) Rx(prx), GTSAM's ``Rot3.RzRyRx``). Identity in the shipped file.
-        accel_sigma_mps2: accelerometer white noise, m/s^2/sqrt(Hz) (its square goes into
-            ``PreintegrationParams.setAccelerometerCovariance``, a continuous-time covariance).
-        gyro_sigma_radps: gyroscope white noise, rad/s/sqrt(Hz) (``setGyroscopeCovariance``).
-        integration_sigma_m: integration noise, m/s/sqrt(Hz) (``setIntegrationCovariance``; 0 in the file).
-        accel_bias_sigma_mps2: accelerometer bias random walk per IMU sample, m/s^2 (the example's bias between-factor
-            sigma is sqrt(n_samples) times this).
-        gyro_bias_sigma_radps: gyroscope bias random walk per IMU sample, rad/s.
+        accel_noise_density_mps2_rthz: ``AccelerometerSigma``, accelerometer white-noise density, (m/s^2)/sqrt(Hz)
+            (its square goes into ``PreintegrationParams.setAccelerometerCovariance``, a continuous-time covariance).
+        gyro_noise_density_radps_rthz: ``GyroscopeSigma``, gyroscope white-noise density, (rad/s)/sqrt(Hz)
+            (``setGyroscopeCovariance``).
+        integration_noise_density_mps_rthz: ``IntegrationSigma``, integration noise density, (m/s)/sqrt(Hz)
+            (``setIntegrationCovariance``; 0 in the file).
+        accel_bias_rw_per_sample_sigma_mps2: ``AccelerometerBiasSigma``, sigma of the accelerometer bias's random-walk
+            step per IMU sample (the example's bias between-factor sigma is sqrt(n_samples) times this).
+        gyro_bias_rw_per_sample_sigma_radps: ``GyroscopeBiasSigma``, the same for the gyroscope bias.
         average_dt_s: mean IMU sample interval, seconds.
     """
 
     T_body_imu: np.ndarray
-    accel_sigma_mps2: float
-    gyro_sigma_radps: float
-    integration_sigma_m: float
-    accel_bias_sigma_mps2: float
-    gyro_bias_sigma_radps: float
+    accel_noise_density_mps2_rthz: float
+    gyro_noise_density_radps_rthz: float
+    integration_noise_density_mps_rthz: float
+    accel_bias_rw_per_sample_sigma_mps2: float
+    gyro_bias_rw_per_sample_sigma_radps: float
     average_dt_s: float
 
     def __post_init__(self):
@@ -218,11 +220,11 @@ def read_gtsam_kitti_metadata(path: str | os.PathLike | None = None) -> GtsamKit
     R = rpy_to_R(v["BodyPrx"], v["BodyPry"], v["BodyPrz"])
     return GtsamKittiImuMetadata(
         T_body_imu=make_T(R, np.array([v["BodyPtx"], v["BodyPty"], v["BodyPtz"]])),
-        accel_sigma_mps2=v["AccelerometerSigma"],
-        gyro_sigma_radps=v["GyroscopeSigma"],
-        integration_sigma_m=v["IntegrationSigma"],
-        accel_bias_sigma_mps2=v["AccelerometerBiasSigma"],
-        gyro_bias_sigma_radps=v["GyroscopeBiasSigma"],
+        accel_noise_density_mps2_rthz=v["AccelerometerSigma"],
+        gyro_noise_density_radps_rthz=v["GyroscopeSigma"],
+        integration_noise_density_mps_rthz=v["IntegrationSigma"],
+        accel_bias_rw_per_sample_sigma_mps2=v["AccelerometerBiasSigma"],
+        gyro_bias_rw_per_sample_sigma_radps=v["GyroscopeBiasSigma"],
         average_dt_s=v["AverageDeltaT"],
     )
 

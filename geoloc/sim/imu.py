@@ -11,16 +11,16 @@ Model, per sample ``k`` at time ``t_k`` (frames as in docs/CONVENTIONS.md; ``g_w
 Noise units follow GTSAM's ``PreintegrationParams`` / ``PreintegrationCombinedParams`` exactly, so the same
 :class:`ImuNoiseConfig` numbers go into the factor graph unchanged:
 
-- ``accel_noise_density`` (m/s^2/sqrt(Hz)) and ``gyro_noise_density`` (rad/s/sqrt(Hz)) are *continuous-time*
-  white-noise densities sigma_c: GTSAM takes ``accelerometerCovariance = sigma_c^2 I`` and divides it by ``dt`` per
-  integrated sample. The simulation draws each sample's noise with the discrete sigma ``sigma_c / sqrt(dt)``
-  (0.1 m/s^2 and 1.75e-3 rad/s at 100 Hz for the KITTI figures).
-- ``accel_bias_random_walk`` (m/s^3/sqrt(Hz)) and ``gyro_bias_random_walk`` (rad/s^2/sqrt(Hz)) are
-  continuous-time random-walk densities: GTSAM's ``biasAccCovariance = sigma^2 I`` (CombinedImuFactor) grows the
+- ``accel_noise_density_mps2_rthz`` ((m/s^2)/sqrt(Hz)) and ``gyro_noise_density_radps_rthz`` ((rad/s)/sqrt(Hz)) are
+  *continuous-time* white-noise densities sigma_c: GTSAM takes ``accelerometerCovariance = sigma_c^2 I`` and divides it
+  by ``dt`` per integrated sample. The simulation draws each sample's noise with the discrete sigma
+  ``sigma_c / sqrt(dt)`` (0.1 m/s^2 and 1.75e-3 rad/s at 100 Hz for the KITTI figures).
+- ``accel_bias_rw_mps2_rts`` ((m/s^2)/sqrt(s)) and ``gyro_bias_rw_radps_rts`` ((rad/s)/sqrt(s)) are
+  continuous-time random walks: GTSAM's ``biasAccCovariance = sigma^2 I`` (CombinedImuFactor) grows the
   bias covariance by ``sigma^2 dt``; a ``BetweenFactor<imuBias::ConstantBias>`` over an interval ``T`` takes sigma
   ``sigma sqrt(T)``. The simulation adds ``sigma sqrt(dt) n`` to the bias at each sample.
-- ``accel_bias_sigma`` / ``gyro_bias_sigma`` (m/s^2, rad/s): the turn-on bias, drawn once per drive; use them as
-  the prior sigmas of the first bias.
+- ``accel_bias_sigma_mps2`` / ``gyro_bias_sigma_radps``: the turn-on bias, drawn once per drive; use them as the
+  prior sigmas of the first bias.
 
 The defaults are the KITTI figures of gtsam's ``KittiEquivBiasedImu_metadata.txt`` (AccelerometerSigma 0.01,
 GyroscopeSigma 1.75e-4, AccelerometerBiasSigma 1.67e-4, GyroscopeBiasSigma 2.91e-6, AverageDeltaT 0.01), read
@@ -60,21 +60,21 @@ class ImuNoiseConfig:
 
     Attributes:
         rate_hz: nominal sampling rate of the simulated IMU.
-        accel_noise_density: accelerometer white noise, m/s^2/sqrt(Hz) (continuous time).
-        gyro_noise_density: gyroscope white noise, rad/s/sqrt(Hz) (continuous time).
-        accel_bias_random_walk: accelerometer bias random walk, m/s^3/sqrt(Hz).
-        gyro_bias_random_walk: gyroscope bias random walk, rad/s^2/sqrt(Hz).
-        accel_bias_sigma: turn-on accelerometer bias sigma per axis, m/s^2.
-        gyro_bias_sigma: turn-on gyroscope bias sigma per axis, rad/s.
+        accel_noise_density_mps2_rthz: accelerometer white-noise density, (m/s^2)/sqrt(Hz) (continuous time).
+        gyro_noise_density_radps_rthz: gyroscope white-noise density, (rad/s)/sqrt(Hz) (continuous time).
+        accel_bias_rw_mps2_rts: accelerometer bias random walk, (m/s^2)/sqrt(s).
+        gyro_bias_rw_radps_rts: gyroscope bias random walk, (rad/s)/sqrt(s).
+        accel_bias_sigma_mps2: turn-on accelerometer bias sigma per axis, m/s^2.
+        gyro_bias_sigma_radps: turn-on gyroscope bias sigma per axis, rad/s.
     """
 
     rate_hz: float = 100.0
-    accel_noise_density: float = 0.01
-    gyro_noise_density: float = 1.75e-4
-    accel_bias_random_walk: float = 1.67e-4
-    gyro_bias_random_walk: float = 2.91e-6
-    accel_bias_sigma: float = 0.005
-    gyro_bias_sigma: float = 2.0e-5
+    accel_noise_density_mps2_rthz: float = 0.01
+    gyro_noise_density_radps_rthz: float = 1.75e-4
+    accel_bias_rw_mps2_rts: float = 1.67e-4
+    gyro_bias_rw_radps_rts: float = 2.91e-6
+    accel_bias_sigma_mps2: float = 0.005
+    gyro_bias_sigma_radps: float = 2.0e-5
 
     @staticmethod
     def noise_free() -> ImuNoiseConfig:
@@ -160,14 +160,14 @@ def simulate_imu_with_bias(
         rng = rng if rng is not None else np.random.default_rng(0)
         dt = np.diff(motion.t_s, prepend=motion.t_s[0] - (motion.t_s[1] - motion.t_s[0] if n > 1 else 0.01))
         sq = np.sqrt(dt)[:, None]
-        ba = noise.accel_bias_sigma * rng.standard_normal(3) + np.cumsum(
-            noise.accel_bias_random_walk * sq * rng.standard_normal((n, 3)), axis=0
+        ba = noise.accel_bias_sigma_mps2 * rng.standard_normal(3) + np.cumsum(
+            noise.accel_bias_rw_mps2_rts * sq * rng.standard_normal((n, 3)), axis=0
         )
-        bg = noise.gyro_bias_sigma * rng.standard_normal(3) + np.cumsum(
-            noise.gyro_bias_random_walk * sq * rng.standard_normal((n, 3)), axis=0
+        bg = noise.gyro_bias_sigma_radps * rng.standard_normal(3) + np.cumsum(
+            noise.gyro_bias_rw_radps_rts * sq * rng.standard_normal((n, 3)), axis=0
         )
-        f_imu = f_imu + ba + noise.accel_noise_density / sq * rng.standard_normal((n, 3))
-        w_imu = w_imu + bg + noise.gyro_noise_density / sq * rng.standard_normal((n, 3))
+        f_imu = f_imu + ba + noise.accel_noise_density_mps2_rthz / sq * rng.standard_normal((n, 3))
+        w_imu = w_imu + bg + noise.gyro_noise_density_radps_rthz / sq * rng.standard_normal((n, 3))
     return SimulatedImu(ImuSamples(motion.t_s, f_imu, w_imu), ba, bg)
 
 
