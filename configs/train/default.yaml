@@ -1,0 +1,61 @@
+# The shipped default model: data, model and training recipe (schema: geoloc.train.trainer.TrainConfig).
+# Reproduce: geoloc train --out runs/train  (simulates the towns below, builds the cache, trains; resumable)
+data:
+  # Towns by seed: training and validation never share one; evaluation (benchmarks/bench_registration.py)
+  # uses seeds from 3000 on, never listed here.
+  train:
+    - {seed: 101, style: urban}
+    - {seed: 102, style: suburban}
+    - {seed: 103, style: rural}
+    - {seed: 104, style: urban}
+    - {seed: 105, style: suburban}
+    - {seed: 106, style: rural}
+    - {seed: 107, style: urban}
+    - {seed: 108, style: suburban}
+    - {seed: 109, style: rural}
+    - {seed: 110, style: urban}
+  val:
+    - {seed: 201, style: urban}
+    - {seed: 202, style: suburban}
+    - {seed: 203, style: rural}
+  duration_s: 120.0
+  # One rendered frame a second (about 10 m apart), cameras rendered at the model's input resolution
+  # (half of the simulator's default), aerial tiles 60 m around the route.
+  sim_overrides:
+    - render_every=10
+    - rig.perspective_width_px=352
+    - rig.perspective_height_px=94
+    - rig.fisheye_size_px=176
+    - aerial.margin_m=60.0
+    - preview=false
+model:                       # geoloc.model.config.ModelConfig
+  backbone: small
+  feature_dim: 8
+  mpp: 0.5
+  aerial_size_px: 176
+  grid_size_px: 128
+  search_radius_m: 12.0
+  n_rotations: 21
+  max_rotation_deg: 8.0
+  alpha: 0.6
+augment:
+  shift_frac: 0.4
+  rotate: true
+  flip: true
+  colour_jitter: 0.2
+optim:
+  lr: 3.0e-4
+  weight_decay: 1.0e-3
+  layer_decay: 0.8
+  ema_decay: 0.999
+  warmup_steps: 100
+seed: 0
+steps: 4000
+batch_size: 1
+alpha: 0.3
+train_rotations: 11
+cell_m: 75.0
+checkpoint_every: 100
+val:
+  every_steps: 500
+  frames: 48

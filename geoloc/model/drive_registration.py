@@ -1,0 +1,169 @@
+"""Single-frame registration of a drive's frames (``geoloc register``): each K-th frame is registered with the
+search centred on a prior that is the ground truth moved by a seeded uniform draw (within a disc of
+``prior_offset_m``, within ``prior_offset_deg`` of yaw). Results are in the drive's world frame, the frame of its
+ground truth and of the estimators' TUM files.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import resource
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from geoloc.aerial import TileSource
+from geoloc.geo import LocalFrame
+from geoloc.geometry import wrap_angle_rad
+from geoloc.io.atomic import write_text_atomic
+from geoloc.io.generic_csv import write_measurements_csv
+from geoloc.model.lifting import prepare_ground
+from geoloc.model.registration import RegistrationResult, Registrator
+from geoloc.train.evaluate import draw_prior, recall_summary
+from geoloc.types import Drive, PoseMeasurement
+
+__all__ = ["DriveRegistration", "register_drive", "write_registration_outputs"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, eq=False)
+class DriveRegistration:
+    """The registrations of a drive.
+
+    Attributes:
+        results: one per registered frame, in time order.
+        frames: their frame numbers.
+        truth: ground-truth (x_m, y_m, yaw_rad) per registered frame, shape (F, 3).
+        skipped: frame number -> why it was not registered.
+        elapsed_s: wall time of the whole run (reading, cropping, registering).
+        info: what made them (method, model, prior offsets, seed).
+    """
+
+    results: tuple[RegistrationResult, ...]
+    frames: tuple[int, ...]
+    truth: np.ndarray
+    skipped: dict[int, str] = field(default_factory=dict)
+    elapsed_s: float = 0.0
+    info: dict = field(default_factory=dict)
+
+    @property
+    def pos_err_m(self) -> np.ndarray:
+        est = np.array([r.xy_yaw for r in self.results]).reshape(-1, 3)
+        return np.linalg.norm(est[:, :2] - self.truth[:, :2], axis=1)
+
+    @property
+    def yaw_err_deg(self) -> np.ndarray:
+        est = np.array([r.xy_yaw for r in self.results]).reshape(-1, 3)
+        return np.abs(np.degrees(wrap_angle_rad(est[:, 2] - self.truth[:, 2])))
+
+    def summary(self) -> dict:
+        """Recall within 1/3 m and 1/3 deg, median errors, frames per second (registration and whole run)."""
+        out = recall_summary(self.pos_err_m, self.yaw_err_deg)
+        n = len(self.results)
+        if n:
+            out["registration_frames_per_s"] = float(n / sum(r.elapsed_s for r in self.results))
+            out["frames_per_s"] = float(n / self.elapsed_s) if self.elapsed_s > 0 else None
+        out["skipped"] = len(self.skipped)
+        out["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        out.update(self.info)
+        return out
+
+
+def register_drive(
+    drive: Drive,
+    tiles: TileSource,
+    registrator: Registrator,
+    every_n: int = 1,
+    prior_offset_m: float = 8.0,
+    prior_offset_deg: float = 5.0,
+    seed: int = 0,
+    progress: bool = True,
+    info: dict | None = None,
+) -> DriveRegistration:
+    """Registers every ``every_n``-th frame of a drive that has images, a scan and ground truth.
+
+    Frames without a scan, without any image, or whose prior has no aerial imagery are skipped and named in
+    ``skipped`` (with the reason); the run goes on.
+
+    Raises:
+        ValueError: the drive has no ground truth (the prior is drawn around it), no rig or no geo anchor.
+    """
+    if drive.ground_truth is None:
+        raise ValueError(f"{drive.root}: no ground truth; single-frame registration draws its prior around it")
+    if drive.rig is None or drive.anchor is None:
+        raise ValueError(f"{drive.root}: registration needs the rig calibration and the geo anchor")
+    cfg = registrator.cfg
+    frame_local = LocalFrame(drive.anchor)
+    gt = drive.ground_truth
+    gt_xy_yaw = gt.xy_yaw
+    results, frames, truths, skipped = [], [], [], {}
+    t_start = time.perf_counter()
+    chosen = drive.frames[:: max(1, int(every_n))]
+    for f in tqdm(chosen, desc="register", unit="frame", disable=not progress):
+        if f.scan_path is None or not f.image_paths:
+            skipped[f.index] = f"missing {', '.join(f.missing) or 'sensor data'}"
+            continue
+        j = int(np.argmin(np.abs(gt.t_s - f.t_s)))
+        if abs(gt.t_s[j] - f.t_s) > 0.05:
+            skipped[f.index] = "no ground-truth pose within 0.05 s"
+            continue
+        truth = gt_xy_yaw[j]
+        prior = draw_prior(truth, prior_offset_m, prior_offset_deg, np.random.default_rng([seed, f.index]))
+        try:
+            images = {name: f.load_image(name) for name in f.image_paths}
+            ground = prepare_ground(
+                images, f.load_scan(), drive.rig, reach_m=cfg.reach_m, target_pixels=cfg.ground_pixels,
+                voxel_m=cfg.voxel_m, max_points=cfg.max_points, rng=np.random.default_rng(f.index),
+            )  # fmt: skip
+            t0 = time.perf_counter()
+            crop = tiles.crop_local(frame_local, *prior, cfg.mpp, cfg.aerial_size_px)
+            if crop.valid.mean() < cfg.alpha:
+                skipped[f.index] = f"aerial imagery covers {100 * crop.valid.mean():.0f} % of the crop"
+                continue
+            res = registrator.register(ground, crop, prior, t_s=f.t_s)
+            res = RegistrationResult(**{**res.__dict__, "elapsed_s": res.elapsed_s + time.perf_counter() - t0})
+        except (OSError, ValueError) as e:
+            skipped[f.index] = str(e)
+            log.warning("frame %d: not registered: %s", f.index, e)
+            continue
+        results.append(res)
+        frames.append(int(f.index))
+        truths.append(truth)
+    if skipped:
+        log.warning("%d of %d frames not registered (see registration.json)", len(skipped), len(chosen))
+    meta = {"prior_offset_m": prior_offset_m, "prior_offset_deg": prior_offset_deg, "seed": seed,
+            "every_n": every_n, "method": registrator.method, **(info or {})}  # fmt: skip
+    return DriveRegistration(
+        tuple(results), tuple(frames), np.array(truths).reshape(-1, 3), skipped, time.perf_counter() - t_start, meta
+    )
+
+
+REGISTRATION_COLUMNS = ("frame", "t_s", "prior_x_m", "prior_y_m", "prior_yaw_rad", "x_m", "y_m", "yaw_rad", "score")
+ERROR_COLUMNS = ("gt_x_m", "gt_y_m", "gt_yaw_rad", "pos_err_m", "yaw_err_deg")
+
+
+def write_registration_outputs(out_dir: str | Path, reg: DriveRegistration) -> dict:
+    """Writes ``measurements.csv`` (generic CSV drive format), ``registrations.csv`` and ``registration.json``
+    into ``out_dir``, each atomically; returns the summary."""
+    out = Path(out_dir)
+    meas = [PoseMeasurement(r.t_s, r.xy_yaw[:2], float(r.xy_yaw[2]), r.cov, "registration") for r in reg.results]
+    write_measurements_csv(out / "measurements.csv", meas)
+    lines = [",".join(REGISTRATION_COLUMNS + ERROR_COLUMNS)]
+    pos_err, yaw_err = reg.pos_err_m, reg.yaw_err_deg
+    for k, (fr, r) in enumerate(zip(reg.frames, reg.results, strict=True)):
+        vals = [str(fr), repr(r.t_s), *map(repr, map(float, r.prior_xy_yaw)), *map(repr, map(float, r.xy_yaw)),
+                repr(r.score), *map(repr, map(float, reg.truth[k])), repr(float(pos_err[k])),
+                repr(float(yaw_err[k]))]  # fmt: skip
+        lines.append(",".join(vals))
+    write_text_atomic(out / "registrations.csv", "\n".join(lines) + "\n")
+    summary = reg.summary()
+    summary["skipped_frames"] = {str(k): v for k, v in reg.skipped.items()}
+    summary = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in summary.items()}
+    write_text_atomic(out / "registration.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    return summary

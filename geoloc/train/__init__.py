@@ -1,0 +1,1 @@
+"""Training the registration model: simulated towns, the training cache, samples, the trainer, evaluation."""

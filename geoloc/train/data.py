@@ -1,0 +1,80 @@
+"""Training data: the simulated towns a model is trained and validated on, generated with ``geoloc simulate``.
+
+Towns are split by seed: the training and validation towns of :class:`TrainDataConfig` never overlap, and the
+evaluation towns of ``benchmarks/bench_registration.py`` use seeds outside both. Each town is one drive written by
+:func:`geoloc.sim.drive.simulate_drive` (KITTI-360 layout + aerial tiles), so the same code path opens simulated
+and real drives; generation resumes where it stopped (the simulator's own resume).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from geoloc.config import to_yaml
+from geoloc.sim.drive import load_simulation_config, simulate_drive
+
+__all__ = ["TownSpec", "TrainDataConfig", "town_dir", "generate_towns"]
+
+
+@dataclass
+class TownSpec:
+    """One simulated town and its drive."""
+
+    seed: int
+    style: str
+
+
+@dataclass
+class TrainDataConfig:
+    """Which towns to simulate and how.
+
+    Attributes:
+        train: training towns.
+        val: validation towns (disjoint seeds).
+        duration_s: drive length per town.
+        sim_overrides: ``key=value`` overrides of ``configs/sim/default.yaml`` for every town (e.g. the rendered
+            frame spacing and camera resolution).
+    """
+
+    train: list[TownSpec] = field(default_factory=list)
+    val: list[TownSpec] = field(default_factory=list)
+    duration_s: float = 120.0
+    sim_overrides: list[str] = field(default_factory=list)
+
+    def __post_init__(self):
+        seeds_train = {t.seed for t in self.train}
+        seeds_val = {t.seed for t in self.val}
+        if seeds_train & seeds_val:
+            raise ValueError(f"train and val towns share seeds {sorted(seeds_train & seeds_val)}")
+
+
+def town_dir(root: str | Path, town: TownSpec) -> Path:
+    """The drive folder of a town under ``root``: ``<style>_<seed>``."""
+    return Path(root) / f"{town.style}_{town.seed}"
+
+
+def generate_towns(
+    root: str | Path, cfg: TrainDataConfig, split: str = "all", progress: bool = True
+) -> dict[str, list[Path]]:
+    """Simulates (or resumes, or finds complete) every town of the config under ``root``.
+
+    Returns:
+        split name (``train``, ``val``) -> drive folders.
+    """
+    out: dict[str, list[Path]] = {}
+    for name, towns in (("train", cfg.train), ("val", cfg.val)):
+        if split not in ("all", name):
+            continue
+        out[name] = []
+        for town in towns:
+            overrides = [f"seed={town.seed}", f"style={town.style}", f"duration_s={cfg.duration_s}"]
+            sim_cfg = load_simulation_config("sim/default.yaml", overrides + list(cfg.sim_overrides))
+            d = town_dir(root, town)
+            done = d / "town.json"  # written last, after every frame and tile
+            if done.is_file() and (d / "simulation.yaml").read_text() == to_yaml(sim_cfg):
+                out[name].append(d)
+                continue
+            simulate_drive(d, sim_cfg, progress=progress)  # new, or resumed (refuses a folder of another config)
+            out[name].append(d)
+    return out

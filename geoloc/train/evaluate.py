@@ -1,0 +1,125 @@
+"""Single-frame registration accuracy on cached drives: the prior is the ground truth moved by a seeded uniform
+draw (within a disc of ``prior_offset_m`` and within ``prior_offset_deg`` of yaw), the search is centred on it,
+and the best hypothesis is compared with the ground truth."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from geoloc.aerial import TileSource
+from geoloc.geo import LocalFrame
+from geoloc.geometry import wrap_angle_rad
+from geoloc.model.config import ModelConfig
+from geoloc.model.registration import RegistrationModel, Registrator
+from geoloc.train.cache import CachedDrive, load_ground
+
+__all__ = ["EvalResult", "draw_prior", "evaluate_cached", "recall_summary"]
+
+
+def draw_prior(xy_yaw: np.ndarray, offset_m: float, offset_deg: float, rng: np.random.Generator) -> np.ndarray:
+    """The ground truth moved uniformly within a disc of ``offset_m`` and by a uniform yaw within ``offset_deg``."""
+    r = offset_m * math.sqrt(rng.random())
+    a = rng.uniform(0, 2 * math.pi)
+    dyaw = math.radians(rng.uniform(-offset_deg, offset_deg))
+    x, y, yaw = (float(v) for v in xy_yaw)
+    return np.array([x + r * math.cos(a), y + r * math.sin(a), float(wrap_angle_rad(yaw + dyaw))])
+
+
+def recall_summary(pos_err_m: np.ndarray, yaw_err_deg: np.ndarray) -> dict:
+    """Recall within 1 and 3 m and within 1 and 3 degrees, and median errors."""
+    n = len(pos_err_m)
+    if n == 0:
+        return {"frames": 0}
+    return {
+        "frames": n,
+        "recall_1m": float(np.mean(pos_err_m <= 1.0)),
+        "recall_3m": float(np.mean(pos_err_m <= 3.0)),
+        "recall_1deg": float(np.mean(yaw_err_deg <= 1.0)),
+        "recall_3deg": float(np.mean(yaw_err_deg <= 3.0)),
+        "median_pos_err_m": float(np.median(pos_err_m)),
+        "median_yaw_err_deg": float(np.median(yaw_err_deg)),
+    }
+
+
+@dataclass(frozen=True, eq=False)
+class EvalResult:
+    """Per-frame results of an evaluation.
+
+    Attributes:
+        drive: drive name per frame, shape (F,).
+        frame: frame number, shape (F,).
+        prior: shape (F, 3); estimate: shape (F, 3); truth: shape (F, 3): (x_m, y_m, yaw_rad), world frame.
+        score: shape (F,).
+        elapsed_s: registration time per frame, shape (F,).
+    """
+
+    drive: np.ndarray
+    frame: np.ndarray
+    prior: np.ndarray
+    estimate: np.ndarray
+    truth: np.ndarray
+    score: np.ndarray
+    elapsed_s: np.ndarray
+
+    @property
+    def pos_err_m(self) -> np.ndarray:
+        return np.linalg.norm(self.estimate[:, :2] - self.truth[:, :2], axis=1)
+
+    @property
+    def yaw_err_deg(self) -> np.ndarray:
+        return np.abs(np.degrees(wrap_angle_rad(self.estimate[:, 2] - self.truth[:, 2])))
+
+    def summary(self, mask: np.ndarray | None = None) -> dict:
+        m = np.ones(len(self.frame), bool) if mask is None else mask
+        out = recall_summary(self.pos_err_m[m], self.yaw_err_deg[m])
+        if m.any():
+            out["frames_per_s"] = float(1.0 / np.mean(self.elapsed_s[m]))
+        return out
+
+
+def evaluate_cached(
+    model: RegistrationModel | None,
+    cfg: ModelConfig,
+    drives: list[CachedDrive],
+    n_frames: int,
+    prior_offset_m: float,
+    prior_offset_deg: float,
+    seed: int,
+    method: str = "learned",
+) -> EvalResult:
+    """Registers ``n_frames`` frames spread evenly over ``drives`` (all frames when fewer) at drawn priors."""
+    reg = Registrator(model, cfg, method=method)
+    index = [(d, i) for d, drive in enumerate(drives) for i in range(len(drive.frames))]
+    if n_frames < len(index):
+        index = [index[k] for k in np.linspace(0, len(index) - 1, n_frames).round().astype(int)]
+    tiles = {d: TileSource(drive.tiles_dir) for d, drive in enumerate(drives)}
+    rows = []
+    was_training = model.training if model is not None else False
+    with torch.inference_mode():
+        for d, i in index:
+            drive = drives[d]
+            rng = np.random.default_rng([seed, d, int(drive.frames[i])])
+            truth = drive.xy_yaw[i]
+            prior = draw_prior(truth, prior_offset_m, prior_offset_deg, rng)
+            ground = load_ground(drive.frame_path(i))
+            t0 = time.perf_counter()
+            crop = tiles[d].crop_local(LocalFrame(drive.anchor), *prior, cfg.mpp, cfg.aerial_size_px)
+            res = reg.register(ground, crop, prior)
+            rows.append((drive.name, int(drive.frames[i]), prior, res.xy_yaw, truth, res.score,
+                         time.perf_counter() - t0))  # fmt: skip
+    if model is not None and was_training:
+        model.train()
+    return EvalResult(
+        drive=np.array([r[0] for r in rows]),
+        frame=np.array([r[1] for r in rows], np.int64),
+        prior=np.array([r[2] for r in rows]).reshape(-1, 3),
+        estimate=np.array([r[3] for r in rows]).reshape(-1, 3),
+        truth=np.array([r[4] for r in rows]).reshape(-1, 3),
+        score=np.array([r[5] for r in rows], np.float64),
+        elapsed_s=np.array([r[6] for r in rows], np.float64),
+    )
