@@ -44,7 +44,7 @@ augment:
   flip: true
   colour_jitter: 0.2
 optim:
-  lr: 3.0e-4
+  lr: 1.0e-3                 # the paper's 3e-4 is for pretrained networks; the small net trains from scratch
   weight_decay: 1.0e-3
   layer_decay: 0.8
   ema_decay: 0.999

@@ -5,8 +5,8 @@ decoding full PNGs and scans.
 Layout (one folder per drive, named by the drive and by the config fields that shape the cache, so a changed
 config builds a new cache beside the old one and an interrupted build resumes):
 
-    <cache>/<drive name>-<hash>/index.json        drive root, tiles folder, geo anchor, frames (index, t_s, pose)
-    <cache>/<drive name>-<hash>/<frame>.npz       images, xy_body_m, z_body_m, intensity, grid_uv, seen
+    <cache>/<drive name>-<path hash>-<config hash>/index.json   drive root, tiles, geo anchor, frames, poses
+    <cache>/<drive name>-<path hash>-<config hash>/<frame>.npz  images, xy_body_m, z_body_m, intensity, grid_uv, seen
 
 ``index.json`` is written last: a folder without it is incomplete and its finished frames are kept.
 """
@@ -113,7 +113,8 @@ def build_cache(
     for root in drive_dirs:
         root = Path(root)
         drive = open_drive(root)
-        folder = Path(cache_dir) / f"{root.name}-{key}"
+        where = hashlib.sha1(str(root.resolve()).encode()).hexdigest()[:6]  # drives of one name in many folders
+        folder = Path(cache_dir) / f"{root.name}-{where}-{key}"
         index_path = folder / "index.json"
         if index_path.is_file():
             out.append(load_cached_drive(folder))

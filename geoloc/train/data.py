@@ -35,14 +35,22 @@ class TrainDataConfig:
         duration_s: drive length per town.
         sim_overrides: ``key=value`` overrides of ``configs/sim/default.yaml`` for every town (e.g. the rendered
             frame spacing and camera resolution).
+        train_drives: more training drives, any folder :func:`geoloc.io.drive.open_drive` reads (KITTI-360,
+            KITTI raw, simulated) with ground truth and an ``aerial/`` tile folder inside.
+        val_drives: more validation drives, the same.
     """
 
     train: list[TownSpec] = field(default_factory=list)
     val: list[TownSpec] = field(default_factory=list)
     duration_s: float = 120.0
     sim_overrides: list[str] = field(default_factory=list)
+    train_drives: list[str] = field(default_factory=list)
+    val_drives: list[str] = field(default_factory=list)
 
     def __post_init__(self):
+        shared = set(self.train_drives) & set(self.val_drives)
+        if shared:
+            raise ValueError(f"drives in both train_drives and val_drives: {sorted(shared)}")
         seeds_train = {t.seed for t in self.train}
         seeds_val = {t.seed for t in self.val}
         if seeds_train & seeds_val:
@@ -60,7 +68,8 @@ def generate_towns(
     """Simulates (or resumes, or finds complete) every town of the config under ``root``.
 
     Returns:
-        split name (``train``, ``val``) -> drive folders.
+        split name (``train``, ``val``) -> drive folders (the simulated towns, then ``train_drives`` /
+        ``val_drives``).
     """
     out: dict[str, list[Path]] = {}
     for name, towns in (("train", cfg.train), ("val", cfg.val)):
@@ -77,4 +86,5 @@ def generate_towns(
                 continue
             simulate_drive(d, sim_cfg, progress=progress)  # new, or resumed (refuses a folder of another config)
             out[name].append(d)
+        out[name] += [Path(p) for p in (cfg.train_drives if name == "train" else cfg.val_drives)]
     return out

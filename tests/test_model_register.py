@@ -1,0 +1,92 @@
+"""Single-frame registration end to end: ``geoloc register`` on a tiny simulated drive (learned, untrained, NCC),
+its output files, the shipped default model, and model files that are missing or wrong."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from geoloc.io.generic_csv import read_measurements_csv
+from geoloc.model.config import ModelConfig
+from geoloc.model.registration import default_model_path, load_model, save_model
+from geoloc.sim.drive import load_simulation_config, simulate_drive
+from runners.cli import main as cli_main
+
+TINY = [
+    "seed=12",
+    "style=suburban",
+    "duration_s=3",
+    "render_every=10",
+    "preview=false",
+    "town_overrides=[size_m=300]",
+    "rig.perspective_width_px=320",
+    "rig.perspective_height_px=96",
+    "rig.fisheye_size_px=128",
+    "sensors.lidar.n_azimuth=256",
+    "aerial.margin_m=60",
+    "aerial.supersample=1",
+]
+
+
+@pytest.fixture(scope="module")
+def tiny_drive(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny_register")
+    simulate_drive(root, load_simulation_config("sim/default.yaml", TINY), progress=False)
+    return root
+
+
+def _run_register(drive, out, *extra):
+    return cli_main(["register", str(drive), "--out", str(out), "--no-progress", *extra])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("args", [["--model", "untrained"], ["--method", "ncc"], []])
+def test_register_writes_its_outputs(tiny_drive, tmp_path, args):
+    """Every frame registered; measurements.csv reads back in the generic format; registrations.csv has the
+    issue's columns plus errors; registration.json has recall, errors, speed, memory, model."""
+    if not args and not default_model_path().exists():
+        pytest.fail(f"the shipped model {default_model_path()} is missing")
+    out = tmp_path / "reg"
+    assert _run_register(tiny_drive, out, "--seed", "3", *args) == 0
+    meas = read_measurements_csv(out / "measurements.csv")
+    assert len(meas) == 4 and all(m.has_yaw for m in meas)
+    header = (out / "registrations.csv").read_text().splitlines()[0].split(",")
+    assert header[:9] == ["frame", "t_s", "prior_x_m", "prior_y_m", "prior_yaw_rad", "x_m", "y_m", "yaw_rad", "score"]
+    assert "pos_err_m" in header and "yaw_err_deg" in header
+    summary = json.loads((out / "registration.json").read_text())
+    for key in ("recall_1m", "recall_3m", "recall_1deg", "recall_3deg", "median_pos_err_m", "frames_per_s",
+                "peak_memory_mb", "model", "method"):  # fmt: skip
+        assert key in summary
+    rows = np.loadtxt(out / "registrations.csv", delimiter=",", skiprows=1)
+    prior, est = rows[:, 2:4], rows[:, 5:7]
+    assert np.all(np.linalg.norm(est - prior, axis=1) <= ModelConfig().search_radius_m * np.sqrt(2) + 1e-6)
+
+
+def test_model_file_round_trip_and_errors(tmp_path):
+    model, info = load_model("untrained", ModelConfig(feature_dim=4))
+    path = save_model(tmp_path / "m.pt", model, {"steps": 7})
+    again, info2 = load_model(path)
+    assert info2 == {"steps": 7} and again.cfg.feature_dim == 4
+    for (k, a), b in zip(model.state_dict().items(), again.state_dict().values(), strict=True):
+        assert torch.equal(a, b), k
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        load_model(tmp_path / "nope.pt")
+    torch.save({"format": "something else"}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="other.pt.*format"):
+        load_model(tmp_path / "other.pt")
+    bad = torch.load(path, weights_only=True)
+    bad["config"]["feature_dim"] = 5
+    torch.save(bad, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="bad.pt.*state_dict"):
+        load_model(tmp_path / "bad.pt")
+
+
+def test_the_shipped_model_loads():
+    path = default_model_path()
+    assert path.is_file(), f"{path} missing: the package ships its default model"
+    assert path.stat().st_size <= 20 * 1024 * 1024
+    model, info = load_model()
+    assert info.get("steps", 0) > 0 and not model.training
