@@ -93,13 +93,14 @@ def evaluate_cached(
     method: str = "learned",
 ) -> EvalResult:
     """Registers ``n_frames`` frames spread evenly over ``drives`` (all frames when fewer) at drawn priors."""
-    reg = Registrator(model, cfg, method=method)
+    was_training = model.training if model is not None else False
+    device = next(model.parameters()).device.type if model is not None else "cpu"
+    reg = Registrator(model, cfg, method=method, device=device)  # puts the model in eval mode
     index = [(d, i) for d, drive in enumerate(drives) for i in range(len(drive.frames))]
     if n_frames < len(index):
         index = [index[k] for k in np.linspace(0, len(index) - 1, n_frames).round().astype(int)]
     tiles = {d: TileSource(drive.tiles_dir) for d, drive in enumerate(drives)}
     rows = []
-    was_training = model.training if model is not None else False
     with torch.inference_mode():
         for d, i in index:
             drive = drives[d]

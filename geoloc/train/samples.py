@@ -99,7 +99,8 @@ class SampleMaker:
 
     def rotation_subset(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """``n`` of the rotation hypotheses (all when n <= 0 or n >= R), symmetric about 0 so the mirror
-        augmentation stays inside the subset: indices, increasing."""
+        augmentation stays inside the subset: indices, increasing. An odd ``n`` needs the 0 rotation: from a set
+        of even size (which lacks it) the subset has ``n - 1``."""
         R = len(self.rotations_deg)
         if n <= 0 or n >= R:
             return np.arange(R)

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from geoloc.io.atomic import atomic_path, write_text_atomic
 from geoloc.model.config import ModelConfig
 from geoloc.model.loss import soft_triplet_loss
-from geoloc.model.registration import RegistrationModel, save_model
+from geoloc.model.registration import RegistrationModel, batch_to, save_model
 from geoloc.train.cache import CachedDrive
 from geoloc.train.data import TrainDataConfig
 from geoloc.train.samples import AugmentConfig, SampleMaker
@@ -99,6 +99,8 @@ class TrainConfig:
         cell_m: samples are drawn uniformly over disjoint square cells of this edge (paper 75 m).
         checkpoint_every: steps between checkpoints.
         threads: torch threads per process (0: torch's default).
+        device: ``auto`` (CUDA when available, else CPU), ``cpu`` or ``cuda``; under torchrun each process takes
+            GPU ``LOCAL_RANK``.
     """
 
     data: TrainDataConfig = field(default_factory=TrainDataConfig)
@@ -114,6 +116,7 @@ class TrainConfig:
     cell_m: float = 75.0
     checkpoint_every: int = 100
     threads: int = 0
+    device: str = "auto"
 
 
 def cell_sampler(drives: list[CachedDrive], cell_m: float) -> list[tuple[int, np.ndarray]]:
@@ -180,7 +183,8 @@ class Trainer:
         if cfg.threads > 0:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
-        self.model = RegistrationModel(cfg.model)
+        self.device = _device(cfg.device)
+        self.model = RegistrationModel(cfg.model).to(self.device)
         self.pretrained = bool(cfg.model.backbone == "convnext_t" and cfg.model.backbone_weights)
         groups = param_groups(self.model, cfg.optim, self.pretrained)
         self.optimizer = torch.optim.RAdam(
@@ -189,9 +193,11 @@ class Trainer:
         self.ema = copy.deepcopy(self.model).eval()
         for p in self.ema.parameters():
             p.requires_grad_(False)
-        self.ddp = (
-            torch.nn.parallel.DistributedDataParallel(self.model) if self.distributed else self.model
-        )  # gloo on CPU, nccl on CUDA (chosen where the process group is made)
+        if self.distributed:  # gloo on CPU, nccl on CUDA (chosen where the process group is made)
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.ddp = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
+        else:
+            self.ddp = self.model
         self.rotations_deg = cfg.model.rotations_deg()
         self.samples = SampleMaker(cfg.model, cfg.augment, self.rotations_deg)
         self.cells = cell_sampler(train, cfg.cell_m)
@@ -222,7 +228,7 @@ class Trainer:
         """Resumes from ``checkpoint.pt`` when there is one; True when it did."""
         if not self.checkpoint_path.is_file():
             return False
-        state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=True)
+        state = torch.load(self.checkpoint_path, map_location=self.device, weights_only=True)
         if state["config"]["model"] != asdict(self.cfg.model):
             raise ValueError(f"{self.checkpoint_path}: made with another model config; choose another --out")
         self.model.load_state_dict(state["model"])
@@ -256,15 +262,16 @@ class Trainer:
         for g in self.optimizer.param_groups:
             g["lr"] = cfg.optim.lr * factor * g.get("lr_scale", 1.0)
         self.model.train()
+        dev = self.device
         vol = self.ddp(
-            torch.stack([s.aerial for s in batch]),
-            torch.stack([s.aerial_valid for s in batch]),
-            [s.ground for s in batch],
+            torch.stack([s.aerial for s in batch]).to(dev),
+            torch.stack([s.aerial_valid for s in batch]).to(dev),
+            [batch_to(s.ground, dev) for s in batch],
             self.rotations_deg[subset],
             self.samples.search_px,
             cfg.alpha,
         )
-        positive = torch.tensor([s.positive for s in batch])
+        positive = torch.tensor([s.positive for s in batch], device=dev)
         loss = soft_triplet_loss(vol.scores, vol.valid, positive, cfg.optim.margin, cfg.optim.delta)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -350,6 +357,14 @@ class Trainer:
             save_model(model_path, self.ema, info)
             write_text_atomic(self.out_dir / "train_config.json", json.dumps(asdict(cfg), indent=2) + "\n")
         return model_path
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda":
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+    return torch.device(name)
 
 
 def setup_distributed() -> bool:
