@@ -147,11 +147,16 @@ def correlate(
     iu = (torch.arange(-D, D + 1, device=aerial.device) + off_u) % Nw
     num = num[:, :, iv][:, :, :, iu]
     cnt = cnt[:, :, iv][:, :, :, iu].round()  # exact integers up to FFT round-off
-    n_ground = vg.sum(dim=(-1, -2))[:, :, None, None]
+    return _volume(num, cnt, vg, rotations_deg, mpp, D, alpha)
+
+
+def _volume(num, cnt, grid_valid, rotations_deg, mpp, search_px, alpha) -> ScoreVolume:
+    """Scores, overlap shares and validity from the correlation sums (B, R, 2D+1, 2D+1) and the count of cells."""
+    n_ground = grid_valid.sum(dim=(-1, -2))[:, :, None, None]
     overlap = cnt / n_ground.clamp(min=1.0)
     valid = (overlap >= alpha) & (cnt > 0)
     scores = torch.where(valid, num / cnt.clamp(min=1.0), torch.full_like(num, -1.0)).clamp(-1.0, 1.0)
-    return ScoreVolume(scores, overlap, valid, np.asarray(rotations_deg, np.float64), float(mpp), D)
+    return ScoreVolume(scores, overlap, valid, np.asarray(rotations_deg, np.float64), float(mpp), int(search_px))
 
 
 def correlate_direct(
@@ -185,11 +190,7 @@ def correlate_direct(
             wv = vap[:, v0 : v0 + G, u0 : u0 + G]
             num[:, :, i, j] = torch.einsum("bchw,brchw->br", win, g)
             cnt[:, :, i, j] = torch.einsum("bhw,brhw->br", wv, vg)
-    n_ground = vg.sum(dim=(-1, -2))[:, :, None, None]
-    overlap = cnt / n_ground.clamp(min=1.0)
-    valid = (overlap >= alpha) & (cnt > 0)
-    scores = torch.where(valid, num / cnt.clamp(min=1.0), torch.full_like(num, -1.0)).clamp(-1.0, 1.0)
-    return ScoreVolume(scores, overlap, valid, np.asarray(rotations_deg, np.float64), float(mpp), D)
+    return _volume(num, cnt, vg, rotations_deg, mpp, D, alpha)
 
 
 def hypothesis_poses(rotations_deg: np.ndarray, search_px: int, mpp: float) -> np.ndarray:
