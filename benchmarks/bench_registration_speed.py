@@ -3,9 +3,10 @@ training samples per second.
 
 Per frame, the whole work ``geoloc register`` does: read the four images and the scan, prepare the ground input
 (resize, move and thin the lidar points, project them into every camera), crop the aerial image at the prior,
-run N_A and N_G (on every camera), lift, splat 21 rotations and match by FFT, find the peak. Frames of an unseen
-town (seed 3001, urban, the simulator's default resolution). Target (issue 7): at least 5 frames per second end
-to end. Exits 1 when missed.
+run N_A and N_G (on every camera), lift, splat 21 rotations and match by FFT, find the peak and the covariance.
+Frames of an unseen town (seed 3001, urban, the simulator's default resolution). The headline is the throughput
+of ``geoloc register``'s own loop; the same work timed part by part follows. Target (issue 7): at least 5 frames
+per second end to end. Exits 1 when missed.
 
     python benchmarks/bench_registration_speed.py [--model PATH] [--frames 40] [--out ...]
 """
@@ -13,6 +14,7 @@ to end. Exits 1 when missed.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import resource
@@ -30,10 +32,12 @@ from geoloc.aerial import TileSource  # noqa: E402
 from geoloc.geo import LocalFrame  # noqa: E402
 from geoloc.io.atomic import write_text_atomic  # noqa: E402
 from geoloc.io.drive import open_drive  # noqa: E402
+from geoloc.model.drive_registration import register_drive  # noqa: E402
 from geoloc.model.grid import splat_rotations  # noqa: E402
 from geoloc.model.lifting import lift_features, prepare_ground  # noqa: E402
 from geoloc.model.matching import correlate, correlate_direct  # noqa: E402
 from geoloc.model.registration import (  # noqa: E402
+    Registrator,
     aerial_batch,
     crop_cov_to_world,
     default_model_path,
@@ -105,6 +109,15 @@ def time_frames(model, drive, tiles, n_frames: int) -> dict:
     return {name: float(np.mean(v)) for name, v in parts.items()}
 
 
+def end_to_end(model, drive, tiles, n_frames: int) -> dict:
+    """``geoloc register``'s loop (:func:`register_drive`) over ``n_frames`` frames, after a warm-up on three."""
+    frames = [f for f in drive.frames if f.scan_path is not None and f.image_paths]
+    reg = Registrator(model, model.cfg)
+    register_drive(dataclasses.replace(drive, frames=tuple(frames[:3])), tiles, reg, progress=False)
+    out = register_drive(dataclasses.replace(drive, frames=tuple(frames[:n_frames])), tiles, reg, progress=False)
+    return {"frames": len(out.results), "wall_s": out.elapsed_s, "frames_per_s": len(out.results) / out.elapsed_s}
+
+
 def fft_vs_direct(cfg, repeats: int = 3) -> dict:
     """FFT correlation against direct shifting at the default size, on random unit features."""
     gen = torch.Generator().manual_seed(0)
@@ -162,18 +175,20 @@ def main(argv: list[str] | None = None) -> int:
     drive = open_drive(root)
     tiles = TileSource(root / "aerial")
 
+    e2e = end_to_end(model, drive, tiles, args.frames)
+    fps = e2e["frames_per_s"]
     parts = time_frames(model, drive, tiles, args.frames)
-    fps = 1.0 / parts["total"]
     fft = fft_vs_direct(model.cfg)
     train = training_speed(work, args.train_steps)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
     print(f"machine: {_cpu_name()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}")
-    print(f"registration, {args.frames} frames of {root.name}:")
+    print(f"registration of {e2e['frames']} frames of {root.name}, end to end (geoloc register's loop): "
+          f"{fps:.2f} frames/s (target {TARGET_FPS}), {e2e['wall_s']:.1f} s; peak memory {peak_mb:.0f} MB")  # fmt: skip
+    print("the same work, part by part:")
     print(f"{'part':12s} {'ms/frame':>9s}")
     for name, v in parts.items():
         print(f"{name:12s} {1000 * v:9.1f}")
-    print(f"frames per second end to end: {fps:.2f} (target {TARGET_FPS})   peak memory {peak_mb:.0f} MB")
     print(f"FFT {1000 * fft['fft_s']:.1f} ms vs direct {1000 * fft['direct_s']:.0f} ms: {fft['speedup']:.0f}x, "
           f"max score difference {fft['max_abs_score_diff']:.1e}")  # fmt: skip
     print(f"training: {train['samples_per_s']:.2f} samples/s ({1000 * train['step_s_mean']:.0f} ms per step)")
@@ -187,8 +202,10 @@ def main(argv: list[str] | None = None) -> int:
         "frames": args.frames,
         "model": args.model or str(default_model_path()),
         "model_config": model.cfg.__dict__,
-        "parts_s": parts,
+        "end_to_end": e2e,
         "frames_per_s": fps,
+        "parts_s": parts,
+        "sequential_frames_per_s": 1.0 / parts["total"],
         "peak_memory_mb": peak_mb,
         "fft_vs_direct": fft,
         "training": train,

@@ -140,3 +140,18 @@ def test_splat_max_pools_normalises_and_propagates_gradients():
     np.testing.assert_allclose(grid[0, :, v2, u2].detach().numpy(), [0.0, -1.0], atol=1e-6)
     grid.sum().backward()
     assert f.grad[0, 0] != 0 and f.grad[1, 1] != 0 and f.grad[0, 1] == 0  # max-pooled entries only
+
+
+@pytest.mark.parametrize("normalize", [True, False])
+def test_compiled_splat_equals_the_differentiable_one(normalize):
+    """Inference uses a compiled loop, training the autograd scatter: the same cells, maxima and validity."""
+    rng = np.random.default_rng(5)
+    xy = torch.from_numpy(rng.uniform(-30, 30, (3000, 2)).astype(np.float32))
+    xy[:50] = torch.from_numpy((np.round(rng.uniform(-20, 20, (50, 2)) / 0.5) * 0.5 + 0.25).astype(np.float32))
+    f = torch.from_numpy(rng.normal(size=(3000, 5)).astype(np.float32))
+    rot = np.linspace(-8, 8, 7)
+    with torch.no_grad():
+        fast, fast_valid = splat_rotations(xy, f, rot, 96, 0.5, normalize)
+    slow, slow_valid = splat_rotations(xy, f.clone().requires_grad_(True), rot, 96, 0.5, normalize)
+    assert torch.equal(fast_valid, slow_valid) and fast_valid.sum() > 1000
+    torch.testing.assert_close(fast, slow.detach(), rtol=1e-6, atol=1e-6)

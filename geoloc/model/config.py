@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -20,6 +20,7 @@ class ModelConfig:
         backbone: ``small`` (default, CPU-sized) or ``convnext_t`` (the paper's ConvNeXt-T + UperNet).
         backbone_weights: a local torchvision ``convnext_tiny`` weights file for ``convnext_t`` (none: random).
         feature_dim: c, channels of the per-pixel features (paper: 32).
+        widths: channels of the small network's levels (strides 2, 4, 8, 16).
         mpp: q, metres per pixel of the aerial crop and the ground grid (paper: 0.2).
         aerial_size_px: h_A = w_A, the aerial crop (paper: 512).
         grid_size_px: G, the ground grid; lidar points farther than its half-diagonal are not used.
@@ -38,17 +39,18 @@ class ModelConfig:
     backbone: str = "small"
     backbone_weights: str | None = None
     feature_dim: int = 8
+    widths: list[int] = field(default_factory=lambda: [16, 24, 48, 96])
     mpp: float = 0.5
-    aerial_size_px: int = 176
-    grid_size_px: int = 128
+    aerial_size_px: int = 160
+    grid_size_px: int = 112
     search_radius_m: float = 12.0
     n_rotations: int = 21
     max_rotation_deg: float = 8.0
     rotation_power: float = 1.5
     alpha: float = 0.6
-    ground_pixels: int = 31000
-    voxel_m: float = 0.25
-    max_points: int = 20000
+    ground_pixels: int = 25000
+    voxel_m: float = 0.35
+    max_points: int = 12000
     cov_temperature: float = 0.02
 
     def __post_init__(self):

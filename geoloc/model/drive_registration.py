@@ -41,7 +41,7 @@ class DriveRegistration:
         frames: their frame numbers.
         truth: ground-truth (x_m, y_m, yaw_rad) per registered frame, shape (F, 3).
         skipped: frame number -> why it was not registered.
-        elapsed_s: wall time of the whole run (reading, cropping, registering).
+        elapsed_s: wall time of the whole run (reading, preparing, cropping, registering).
         info: what made them (method, model, prior offsets, seed).
     """
 
@@ -63,7 +63,8 @@ class DriveRegistration:
         return np.abs(np.degrees(wrap_angle_rad(est[:, 2] - self.truth[:, 2])))
 
     def summary(self) -> dict:
-        """Recall within 1/3 m and 1/3 deg, median errors, frames per second (registration and whole run)."""
+        """Recall within 1/3 m and 1/3 deg, median errors, frames per second (of the whole run, and of the work of one
+        frame done alone: its reading, preparing and cropping plus its registration)."""
         out = recall_summary(self.pos_err_m, self.yaw_err_deg)
         n = len(self.results)
         if n:
@@ -105,34 +106,46 @@ def register_drive(
     results, frames, truths, skipped = [], [], [], {}
     t_start = time.perf_counter()
     chosen = drive.frames[:: max(1, int(every_n))]
-    for f in tqdm(chosen, desc="register", unit="frame", disable=not progress):
+
+    def prepare(f):
+        """Reads and prepares one frame: (truth, prior, ground input, crop, seconds), or why it cannot be used.
+
+        (A worker thread that prepares the next frame while the networks run was measured slower on 2 cores.)"""
         if f.scan_path is None or not f.image_paths:
-            skipped[f.index] = f"missing {', '.join(f.missing) or 'sensor data'}"
-            continue
+            return f"missing {', '.join(f.missing) or 'sensor data'}"
         j = int(np.argmin(np.abs(gt.t_s - f.t_s)))
         if abs(gt.t_s[j] - f.t_s) > 0.05:
-            skipped[f.index] = "no ground-truth pose within 0.05 s"
-            continue
+            return "no ground-truth pose within 0.05 s"
         truth = gt_xy_yaw[j]
         prior = draw_prior(truth, prior_offset_m, prior_offset_deg, np.random.default_rng([seed, f.index]))
         try:
+            t0 = time.perf_counter()
             images = {name: f.load_image(name) for name in f.image_paths}
             ground = prepare_ground(
                 images, f.load_scan(), drive.rig, reach_m=cfg.reach_m, target_pixels=cfg.ground_pixels,
                 voxel_m=cfg.voxel_m, max_points=cfg.max_points, rng=np.random.default_rng(f.index),
             )  # fmt: skip
-            t0 = time.perf_counter()
             crop = tiles.crop_local(frame_local, *prior, cfg.mpp, cfg.aerial_size_px)
-            if crop.valid.mean() < cfg.alpha:
-                skipped[f.index] = f"aerial imagery covers {100 * crop.valid.mean():.0f} % of the crop"
-                continue
-            res = registrator.register(ground, crop, prior, t_s=f.t_s)
-            res = RegistrationResult(**{**res.__dict__, "elapsed_s": res.elapsed_s + time.perf_counter() - t0})
         except (OSError, ValueError) as e:
+            return str(e)
+        if crop.valid.mean() < cfg.alpha:
+            return f"aerial imagery covers {100 * crop.valid.mean():.0f} % of the crop"
+        return truth, prior, ground, crop, time.perf_counter() - t0
+
+    for f in tqdm(chosen, desc="register", unit="frame", disable=not progress):
+        prepared = prepare(f)
+        if isinstance(prepared, str):
+            skipped[f.index] = prepared
+            log.warning("frame %d: not registered: %s", f.index, prepared)
+            continue
+        truth, prior, ground, crop, prep_s = prepared
+        try:
+            res = registrator.register(ground, crop, prior, t_s=f.t_s)
+        except ValueError as e:
             skipped[f.index] = str(e)
             log.warning("frame %d: not registered: %s", f.index, e)
             continue
-        results.append(res)
+        results.append(RegistrationResult(**{**res.__dict__, "elapsed_s": res.elapsed_s + prep_s}))
         frames.append(int(f.index))
         truths.append(truth)
     if skipped:

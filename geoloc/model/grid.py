@@ -9,6 +9,7 @@ Grid frame: as the aerial crop's (:mod:`geoloc.model.matching`): G x G cells, th
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import torch
 
@@ -27,8 +28,9 @@ def grid_cells(xy_body_m: torch.Tensor, rotations_rad: torch.Tensor, grid_px: in
     Returns:
         shape (R, N) int64.
     """
+    rotations_rad = rotations_rad.double()
     c, s = torch.cos(rotations_rad)[:, None], torch.sin(rotations_rad)[:, None]
-    x, y = xy_body_m[:, 0][None], xy_body_m[:, 1][None]
+    x, y = xy_body_m[:, 0].double()[None], xy_body_m[:, 1].double()[None]  # float64, as the numba kernel
     xr = c * x - s * y
     yr = s * x + c * y
     centre = (grid_px - 1) / 2.0
@@ -63,18 +65,58 @@ def splat_rotations(
     """
     N, c = features.shape
     R = len(rotations_deg)
-    rot = torch.as_tensor(np.deg2rad(np.asarray(rotations_deg, np.float64)), dtype=xy_body_m.dtype).to(xy_body_m.device)
+    rot64 = np.deg2rad(np.asarray(rotations_deg, np.float64))
+    if features.device.type == "cpu" and not (torch.is_grad_enabled() and features.requires_grad):
+        # inference: one compiled loop (15x faster than the scatter below; the same cells and maxima, tested)
+        grid_np = np.zeros((R, grid_px, grid_px, c), np.float32)  # channels last: one cache line per point
+        valid_np = np.zeros((R, grid_px, grid_px), np.bool_)
+        _splat_max(xy_body_m.double().cpu().numpy(), features.float().cpu().numpy(), np.cos(rot64), np.sin(rot64),
+                   float(mpp), bool(normalize), grid_np, valid_np)  # fmt: skip
+        grid = torch.from_numpy(grid_np).permute(0, 3, 1, 2).contiguous()
+        return grid.to(features.dtype), torch.from_numpy(valid_np)
+    rot = torch.as_tensor(rot64, device=xy_body_m.device)
     cells = grid_cells(xy_body_m, rot, grid_px, mpp)  # (R, N)
     n_cells = grid_px * grid_px
-    keep = cells >= 0
-    flat = (cells + torch.arange(R, device=cells.device)[:, None] * n_cells)[keep]  # (K,) over all rotations
-    src = features[None].expand(R, N, c)[keep]  # (K, c)
-    out = torch.zeros(R * n_cells, c, dtype=features.dtype, device=features.device)
-    out = out.scatter_reduce(0, flat[:, None].expand(-1, c), src, "amax", include_self=False)
-    valid = torch.zeros(R * n_cells, dtype=torch.bool, device=features.device)
-    valid[flat] = True
-    out = out * valid[:, None]
+    trash = R * n_cells  # points outside the grid go to one extra cell, dropped at the end (no boolean indexing)
+    flat = torch.where(cells >= 0, cells + torch.arange(R, device=cells.device)[:, None] * n_cells, trash)
+    out = torch.full((trash + 1, c), -torch.inf, dtype=features.dtype, device=features.device)
+    out = out.scatter_reduce(0, flat.reshape(-1, 1).expand(-1, c), features.repeat(R, 1), "amax", include_self=True)
+    out = out[:trash]
+    valid = out[:, 0] > -torch.inf
+    out = out.masked_fill(~valid[:, None], 0.0)
     if normalize:
-        out = torch.nn.functional.normalize(out, dim=1, eps=1e-6)
+        out = out / out.norm(dim=1, keepdim=True).clamp(min=1e-6)
     grid = out.view(R, grid_px, grid_px, c).permute(0, 3, 1, 2)
     return grid, valid.view(R, grid_px, grid_px)
+
+
+@numba.njit(cache=True)
+def _splat_max(xy, feats, cos_r, sin_r, mpp, normalize, grid, valid):  # pragma: no cover (compiled)
+    R, G, c = grid.shape[0], grid.shape[1], grid.shape[3]
+    centre = (G - 1) / 2.0
+    for r in range(R):
+        for n in range(xy.shape[0]):
+            xr = cos_r[r] * xy[n, 0] - sin_r[r] * xy[n, 1]
+            yr = sin_r[r] * xy[n, 0] + cos_r[r] * xy[n, 1]
+            u = int(np.floor(centre - yr / mpp + 0.5))
+            v = int(np.floor(centre - xr / mpp + 0.5))
+            if u < 0 or u >= G or v < 0 or v >= G:
+                continue
+            if not valid[r, v, u]:
+                valid[r, v, u] = True
+                for k in range(c):
+                    grid[r, v, u, k] = feats[n, k]
+            else:
+                for k in range(c):
+                    if feats[n, k] > grid[r, v, u, k]:
+                        grid[r, v, u, k] = feats[n, k]
+        if normalize:
+            for v in range(G):
+                for u in range(G):
+                    if valid[r, v, u]:
+                        s = 0.0
+                        for k in range(c):
+                            s += grid[r, v, u, k] * grid[r, v, u, k]
+                        s = max(np.sqrt(s), 1e-6)
+                        for k in range(c):
+                            grid[r, v, u, k] /= s

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from geoloc.geometry import inv_T, transform_points
+from geoloc.geometry import inv_T
 from geoloc.types import Camera, LidarScan, Rig
 
 __all__ = ["GroundInput", "resized_size", "image_area_mask", "prepare_ground", "lift_features"]
@@ -85,14 +85,22 @@ def _cached_area_mask(camera: Camera, size_wh: tuple[int, int]) -> np.ndarray:
     return _MASK_CACHE[key]
 
 
+def _apply_T(T_a_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
+    """``T_a_b`` applied to points (N, 3), element-wise: a BLAS matrix product here would leave OpenBLAS's worker
+    threads spinning for a while afterwards, taking a core from the networks that run next."""
+    R, t = T_a_b[:3, :3], T_a_b[:3, 3]
+    x, y, z = points_b[:, 0], points_b[:, 1], points_b[:, 2]
+    return np.stack([R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + t[i] for i in range(3)], axis=1)
+
+
 def _voxel_keep(points: np.ndarray, voxel_m: float) -> np.ndarray:
     """Indices of the first point in each voxel (in input order)."""
-    k = np.floor(points / voxel_m).astype(np.int64)
-    k -= k.min(axis=0)
-    span = k.max(axis=0) + 1
-    key = (k[:, 0] * span[1] + k[:, 1]) * span[2] + k[:, 2]
+    k = np.floor(points * (1.0 / voxel_m)).astype(np.int64)
+    k += 1 << 20  # voxel indices within +-1e6 (+-350 km at 0.35 m): one 63-bit key of three 21-bit fields
+    key = (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
     _, first = np.unique(key, return_index=True)
-    return np.sort(first)
+    first.sort()
+    return first
 
 
 def prepare_ground(
@@ -127,7 +135,7 @@ def prepare_ground(
     cams = [c for c in rig.cameras if c.name in images]
     if not cams:
         raise ValueError(f"no image for any camera of the rig ({[c.name for c in rig.cameras]})")
-    pts = transform_points(rig.T_body_lidar, scan.points_lidar.astype(np.float64))
+    pts = _apply_T(rig.T_body_lidar, scan.points_lidar.astype(np.float64))
     inten = scan.intensity
     near = np.hypot(pts[:, 0], pts[:, 1]) <= reach_m
     pts, inten = pts[near], inten[near]
@@ -148,7 +156,7 @@ def prepare_ground(
                 f"{intr.width_px}x{intr.height_px}"
             )
         resized.append(cv2.resize(img, size, interpolation=cv2.INTER_AREA) if size != img.shape[1::-1] else img)
-        uv, ok = intr.project(transform_points(inv_T(cam.T_body_cam), pts))
+        uv, ok = intr.project(_apply_T(inv_T(cam.T_body_cam), pts))
         gx = (uv[:, 0] + 0.5) / intr.width_px * 2.0 - 1.0
         gy = (uv[:, 1] + 0.5) / intr.height_px * 2.0 - 1.0
         mask = _cached_area_mask(cam, size)

@@ -20,6 +20,7 @@ every shift ``|d| <= D`` exact: nothing wraps around into real content.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -138,15 +139,19 @@ def correlate(
     fa = torch.fft.rfft2(a, s=(Nh, Nw))  # (B, c, Nh, Nw/2+1)
     fg = torch.fft.rfft2(g, s=(Nh, Nw))  # (B, R, c, Nh, Nw/2+1)
     # cross-correlation: sum over channels of FFT(a) * conj(FFT(g)), one inverse FFT per rotation
-    num = torch.fft.irfft2(torch.einsum("bchw,brchw->brhw", fa, fg.conj()), s=(Nh, Nw))
-    fva = torch.fft.rfft2(va, s=(Nh, Nw))
-    fvg = torch.fft.rfft2(vg, s=(Nh, Nw))
-    cnt = torch.fft.irfft2(fva[:, None] * fvg.conj(), s=(Nh, Nw))
-
+    # sum_c FFT(a) conj(FFT(g)) = conj(sum_c conj(FFT(a)) FFT(g)): conjugating the small aerial term is cheaper
+    num = torch.fft.irfft2((fa.conj()[:, None] * fg).sum(dim=2).conj(), s=(Nh, Nw))
     iv = (torch.arange(-D, D + 1, device=aerial.device) + off_v) % Nh
     iu = (torch.arange(-D, D + 1, device=aerial.device) + off_u) % Nw
     num = num[:, :, iv][:, :, :, iu]
-    cnt = cnt[:, :, iv][:, :, :, iu].round()  # exact integers up to FFT round-off
+    if off_v >= D and off_u >= D and bool(aerial_valid.all()):
+        # every shifted grid cell falls on a valid aerial pixel: the count is the grid's own, no FFT needed
+        cnt = vg.sum(dim=(-1, -2))[:, :, None, None].expand_as(num)
+    else:
+        fva = torch.fft.rfft2(va, s=(Nh, Nw))
+        fvg = torch.fft.rfft2(vg, s=(Nh, Nw))
+        cnt = torch.fft.irfft2(fva[:, None] * fvg.conj(), s=(Nh, Nw))
+        cnt = cnt[:, :, iv][:, :, :, iu].round()  # exact integers up to FFT round-off
     return _volume(num, cnt, vg, rotations_deg, mpp, D, alpha)
 
 
@@ -197,8 +202,14 @@ def hypothesis_poses(rotations_deg: np.ndarray, search_px: int, mpp: float) -> n
     """The pose of every hypothesis in the crop frame (x forward = up in the crop, y left).
 
     Returns:
-        shape (R, 2D+1, 2D+1, 3) float64: (forward_m, left_m, yaw_rad) for index (r, dv + D, du + D).
+        shape (R, 2D+1, 2D+1, 3) float64 (read-only, cached): (forward_m, left_m, yaw_rad) for index
+        (r, dv + D, du + D).
     """
+    return _hypothesis_poses(tuple(float(r) for r in np.asarray(rotations_deg).ravel()), int(search_px), float(mpp))
+
+
+@functools.lru_cache(maxsize=8)
+def _hypothesis_poses(rotations_deg: tuple[float, ...], search_px: int, mpp: float) -> np.ndarray:
     D = int(search_px)
     d = np.arange(-D, D + 1, dtype=np.float64)
     R = len(rotations_deg)
@@ -206,6 +217,7 @@ def hypothesis_poses(rotations_deg: np.ndarray, search_px: int, mpp: float) -> n
     out[..., 0] = -d[None, :, None] * mpp
     out[..., 1] = -d[None, None, :] * mpp
     out[..., 2] = np.deg2rad(np.asarray(rotations_deg, np.float64))[:, None, None]
+    out.setflags(write=False)
     return out
 
 

@@ -3,7 +3,7 @@ c-dimensional per-pixel features at the input resolution (paper III-B).
 
 Two backbones:
 
-- ``small`` (default): a 4-level U-Net (widths 16-32-64-128 at strides 2-16, GroupNorm, a residual block per
+- ``small`` (default): a 4-level U-Net (widths 16-24-48-96 at strides 2-16, GroupNorm, a residual block per
   level below the stem, a top-down decoder with skips) whose head predicts at stride 2, upsampled bilinearly to
   the input resolution. Sized for registration at 5 frames per second on 2 CPU cores
   (``benchmarks/bench_registration_speed.py``).
@@ -60,7 +60,7 @@ class SmallUNet(nn.Module):
         widths: channels at strides 2, 4, 8, 16.
     """
 
-    def __init__(self, feature_dim: int = 16, widths: tuple[int, ...] = (16, 32, 64, 128)):
+    def __init__(self, feature_dim: int = 8, widths: tuple[int, ...] = (16, 24, 48, 96)):
         super().__init__()
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
@@ -72,6 +72,7 @@ class SmallUNet(nn.Module):
         self.up = nn.ModuleList([_ConvNormAct(w, w) for w in widths[:-1]])
         self.head = nn.Conv2d(widths[0], feature_dim, 1)
         self.feature_dim = feature_dim
+        self.to(memory_format=torch.channels_last)  # oneDNN convolutions are about 25 % faster on CPU this way
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         """Features of an image.
@@ -83,7 +84,7 @@ class SmallUNet(nn.Module):
             shape (B, c, H, W).
         """
         H, W = image.shape[-2:]
-        x = (image - self.mean) / self.std
+        x = ((image - self.mean) / self.std).contiguous(memory_format=torch.channels_last)
         skips = []
         for stage in self.down:
             x = stage(x)
@@ -100,7 +101,9 @@ class SmallUNet(nn.Module):
         return [list(self.parameters())]
 
 
-def build_feature_net(backbone: str, feature_dim: int, weights_path: str | None = None) -> nn.Module:
+def build_feature_net(
+    backbone: str, feature_dim: int, weights_path: str | None = None, widths: tuple[int, ...] = (16, 24, 48, 96)
+) -> nn.Module:
     """A feature network by name.
 
     Args:
@@ -108,6 +111,7 @@ def build_feature_net(backbone: str, feature_dim: int, weights_path: str | None 
         feature_dim: c.
         weights_path: for ``convnext_t``, a torchvision ``convnext_tiny`` ImageNet state dict to start from (None:
             random initialisation, said by the caller); not accepted for ``small``.
+        widths: channels of the ``small`` network's four levels.
 
     Raises:
         ValueError: an unknown backbone; FileNotFoundError: a named weights file that does not exist.
@@ -115,7 +119,7 @@ def build_feature_net(backbone: str, feature_dim: int, weights_path: str | None 
     if backbone == "small":
         if weights_path:
             raise ValueError("backbone 'small' has no pretrained weights; weights_path must be empty")
-        return SmallUNet(feature_dim)
+        return SmallUNet(feature_dim, tuple(widths))
     if backbone == "convnext_t":
         from geoloc.model.convnext_upernet import ConvNeXtUperNet, load_convnext_tiny_weights
 

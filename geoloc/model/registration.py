@@ -82,8 +82,8 @@ class RegistrationModel(nn.Module):
         super().__init__()
         self.cfg = cfg
         weights = cfg.backbone_weights or None
-        self.aerial_net = build_feature_net(cfg.backbone, cfg.feature_dim, weights)
-        self.ground_net = build_feature_net(cfg.backbone, cfg.feature_dim, weights)
+        self.aerial_net = build_feature_net(cfg.backbone, cfg.feature_dim, weights, tuple(cfg.widths))
+        self.ground_net = build_feature_net(cfg.backbone, cfg.feature_dim, weights, tuple(cfg.widths))
 
     def ground_feature_maps(self, images: list[torch.Tensor]) -> list[torch.Tensor]:
         """N_G on every image, images of one size batched together: list of (c, h_i, w_i)."""
@@ -217,12 +217,13 @@ def volume_cov_crop(
     """Covariance of (forward_m, left_m, yaw_rad) about ``best`` under p(h) ~ exp(S_h / temperature), plus the
     hypothesis grid's own resolution (uniform within a cell: spacing^2 / 12). Shape (3, 3)."""
     D = (scores.shape[1] - 1) // 2
-    poses = hypothesis_poses(rotations_deg, D, mpp)[valid]  # (K, 3)
-    s = scores[valid]
-    w = np.exp((s - s.max()) / temperature)
+    s = np.where(valid, scores, -np.inf)
+    near = s >= s.max() - 30.0 * temperature  # the others weigh less than exp(-30)
+    poses = hypothesis_poses(rotations_deg, D, mpp)[near]  # (K, 3)
+    w = np.exp((s[near] - s.max()) / temperature)
     w /= w.sum()
     d = poses - best
-    cov = (d * w[:, None]).T @ d
+    cov = np.einsum("ki,kj->ij", d * w[:, None], d)  # no BLAS call: its idle threads would spin (lifting)
     rot = np.deg2rad(np.asarray(rotations_deg, np.float64))
     rot_step = float(np.min(np.diff(rot))) if len(rot) > 1 else math.radians(1.0)
     cov += np.diag([mpp**2 / 12.0, mpp**2 / 12.0, rot_step**2 / 12.0])
