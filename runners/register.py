@@ -48,7 +48,10 @@ def _run(args) -> int:
     tiles_dir = Path(args.tiles) if args.tiles else Path(args.drive) / "aerial"
     if not (tiles_dir / "layout.json").is_file():
         raise ValueError(f"{tiles_dir}: no aerial tile folder (layout.json); name one with --tiles")
-    model, info = load_model(args.model)
+    if args.method == "ncc" and args.model is None:  # NCC uses only the sizes: the shipped model's, or defaults
+        model, info = load_model("untrained")
+    else:
+        model, info = load_model(args.model)
     model_name = args.model or str(default_model_path())
     registrator = Registrator(model if args.method == "learned" else None, model.cfg, args.method, device=args.device)
     reg = register_drive(
