@@ -31,13 +31,17 @@ data:
 model:                       # geoloc.model.config.ModelConfig
   backbone: small
   feature_dim: 8
+  widths: [16, 24, 48, 96]
   mpp: 0.5
-  aerial_size_px: 176
-  grid_size_px: 128
+  aerial_size_px: 160
+  grid_size_px: 112
   search_radius_m: 12.0
   n_rotations: 21
   max_rotation_deg: 8.0
   alpha: 0.6
+  ground_pixels: 25000
+  voxel_m: 0.35
+  max_points: 12000
 augment:
   shift_frac: 0.4
   rotate: true
