@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     drives_dirs = generate_towns(Path(args.work) / "towns", data, split="train")["train"]
     model, info = load_model(args.model)
     cfg = model.cfg
-    drives = build_cache(drives_dirs, Path(args.work) / "cache", cfg)
+    drives = build_cache(drives_dirs, Path(args.work) / "cache", cfg, progress=False)
     t_data = time.perf_counter() - t0
     n_frames = sum(len(d.frames) for d in drives)
     styles = {d.name: d.name.split("_")[0] for d in drives}
