@@ -99,7 +99,7 @@ def test_all_easy_negatives():
     s.requires_grad_(True)
     loss = soft_triplet_loss(s, valid, positive, 0.1, 0.1)
     assert float(loss.detach()) == pytest.approx(0.1, rel=1e-7)
-    assert float(soft_triplet_loss(s, valid, positive, 0.1, 0.01)) == pytest.approx(0.01, rel=1e-7)
+    assert float(soft_triplet_loss(s.detach(), valid, positive, 0.1, 0.01)) == pytest.approx(0.01, rel=1e-7)
     loss.backward()
     assert s.grad.reshape(3, -1)[torch.arange(3), positive].tolist() == pytest.approx([-1 / 3] * 3, rel=1e-6)
     assert float(hard_triplet_loss(s.detach(), valid, positive)) == 0.0

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from train_fixtures import TINY_SIM
 
 from geoloc.io.generic_csv import read_measurements_csv
 from geoloc.model.config import ModelConfig
@@ -15,20 +16,7 @@ from geoloc.model.registration import default_model_path, load_model, save_model
 from geoloc.sim.drive import load_simulation_config, simulate_drive
 from runners.cli import main as cli_main
 
-TINY = [
-    "seed=12",
-    "style=suburban",
-    "duration_s=3",
-    "render_every=10",
-    "preview=false",
-    "town_overrides=[size_m=300]",
-    "rig.perspective_width_px=320",
-    "rig.perspective_height_px=96",
-    "rig.fisheye_size_px=128",
-    "sensors.lidar.n_azimuth=256",
-    "aerial.margin_m=60",
-    "aerial.supersample=1",
-]
+TINY = ["seed=12", "style=suburban", *TINY_SIM]
 
 
 @pytest.fixture(scope="module")

@@ -6,27 +6,16 @@ from __future__ import annotations
 import json
 
 import pytest
+from train_fixtures import TINY_SIM
 
 from geoloc.model.registration import load_model
 from runners.cli import main as cli_main
 
-SIM = [
-    "duration_s=3",
-    "render_every=10",
-    "preview=false",
-    "town_overrides=[size_m=300]",
-    "rig.perspective_width_px=320",
-    "rig.perspective_height_px=96",
-    "rig.fisheye_size_px=128",
-    "sensors.lidar.n_azimuth=256",
-    "aerial.margin_m=60",
-    "aerial.supersample=1",
-]
 OVERRIDES = [
     "data.train=[{seed: 41, style: urban}]",
     "data.val=[{seed: 42, style: rural}]",
     "data.duration_s=3",
-    "data.sim_overrides=[" + ", ".join(f"'{o}'" for o in SIM[1:]) + "]",
+    "data.sim_overrides=[" + ", ".join(f"'{o}'" for o in TINY_SIM[1:]) + "]",
     "model.feature_dim=4",
     "model.aerial_size_px=64",
     "model.grid_size_px=48",

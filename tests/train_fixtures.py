@@ -148,3 +148,18 @@ def make_fixture(tmp_path: Path, n_frames: int = 6, seed: int = 0) -> tuple[Mode
     }
     (folder / "index.json").write_text(json.dumps(index) + "\n")
     return cfg, [load_cached_drive(folder)]
+
+
+#: A tiny simulated drive (3 s, small town, low resolution) for command-line tests; prepend seed= and style=.
+TINY_SIM = [
+    "duration_s=3",
+    "render_every=10",
+    "preview=false",
+    "town_overrides=[size_m=300]",
+    "rig.perspective_width_px=320",
+    "rig.perspective_height_px=96",
+    "rig.fisheye_size_px=128",
+    "sensors.lidar.n_azimuth=256",
+    "aerial.margin_m=60",
+    "aerial.supersample=1",
+]
