@@ -44,10 +44,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--prior-offset-deg", type=float, default=5.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--methods", default="trained,untrained,ncc")
+    p.add_argument(
+        "--towns",
+        default=None,
+        metavar="SEED:STYLE,...",
+        help="other evaluation towns (seeds >= 3000, never in a training config), e.g. 5001:urban,5002:rural",
+    )
     args = p.parse_args(argv)
 
+    towns = TOWNS
+    if args.towns:
+        towns = [TownSpec(int(t.split(":")[0]), t.split(":")[1]) for t in args.towns.split(",")]
+        if any(t.seed < 3000 for t in towns):
+            raise SystemExit("--towns: seeds below 3000 are training and validation seeds")
     t0 = time.perf_counter()
-    data = TrainDataConfig(train=TOWNS, val=[], duration_s=args.duration_s, sim_overrides=["render_every=10",
+    data = TrainDataConfig(train=towns, val=[], duration_s=args.duration_s, sim_overrides=["render_every=10",
                            "preview=false"])  # fmt: skip
     drives_dirs = generate_towns(Path(args.work) / "towns", data, split="train")["train"]
     model, info = load_model(args.model)
@@ -95,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{k}: {'PASS' if v else 'FAIL'}")
     out = {
         "benchmark": "bench_registration",
-        "towns": [{"seed": t.seed, "style": t.style} for t in TOWNS],
+        "towns": [{"seed": t.seed, "style": t.style} for t in towns],
         "frames": n_frames,
         "duration_s_per_town": args.duration_s,
         "prior_offset_m": args.prior_offset_m,

@@ -32,7 +32,7 @@ from geoloc.aerial import TileSource  # noqa: E402
 from geoloc.geo import LocalFrame  # noqa: E402
 from geoloc.io.atomic import write_text_atomic  # noqa: E402
 from geoloc.io.drive import open_drive  # noqa: E402
-from geoloc.model.drive_registration import register_drive  # noqa: E402
+from geoloc.model.drive_registration import draw_prior, register_drive  # noqa: E402
 from geoloc.model.grid import splat_rotations  # noqa: E402
 from geoloc.model.lifting import lift_features, prepare_ground  # noqa: E402
 from geoloc.model.matching import correlate, correlate_direct  # noqa: E402
@@ -47,7 +47,6 @@ from geoloc.model.registration import (  # noqa: E402
     volume_cov_crop,
 )
 from geoloc.train.data import TownSpec, TrainDataConfig, generate_towns  # noqa: E402
-from geoloc.train.evaluate import draw_prior  # noqa: E402
 
 TARGET_FPS = 5.0
 
@@ -83,7 +82,7 @@ def time_frames(model, drive, tiles, n_frames: int) -> dict:
                 max_points=cfg.max_points, rng=np.random.default_rng(f.index),
             )  # fmt: skip
             t.append(time.perf_counter())
-            j = int(np.argmin(np.abs(gt.t_s - f.t_s)))
+            j = gt.index_at(f.t_s, 0.05)
             prior = draw_prior(gt.xy_yaw[j], 8.0, 5.0, np.random.default_rng(f.index))
             crop = tiles.crop_local(frame_local, *prior, cfg.mpp, cfg.aerial_size_px)
             t.append(time.perf_counter())

@@ -63,12 +63,16 @@ def transform_points(T_a_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
 
     Returns:
         Points in frame a, shape (N, 3), in the dtype of ``points_b`` when it is floating point.
+
+    Element-wise rather than a matrix product: a BLAS call leaves OpenBLAS's worker threads spinning for a while
+    afterwards, which took a core from the networks that run next in the registration loop.
     """
     points_b = np.asarray(points_b)
     dtype = points_b.dtype if np.issubdtype(points_b.dtype, np.floating) else np.float64
     R = T_a_b[:3, :3].astype(dtype)
     t = T_a_b[:3, 3].astype(dtype)
-    return points_b @ R.T + t
+    x, y, z = points_b[:, 0], points_b[:, 1], points_b[:, 2]
+    return np.stack([R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + t[i] for i in range(3)], axis=1)
 
 
 def rot_x(angle_rad: float | np.ndarray) -> np.ndarray:

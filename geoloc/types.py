@@ -318,6 +318,15 @@ class PoseSeries:
         """Planar poses (x_m, y_m, yaw_rad), shape (N, 3)."""
         return xy_yaw_of_T(self.T_world_body)
 
+    def index_at(self, t_s: float, tol_s: float) -> int | None:
+        """Index of the pose nearest in time to ``t_s``, or None when none is within ``tol_s``."""
+        j = int(np.searchsorted(self.t_s, t_s))
+        near = [k for k in (j - 1, j) if 0 <= k < len(self.t_s)]
+        if not near:
+            return None
+        k = min(near, key=lambda k: abs(self.t_s[k] - t_s))
+        return k if abs(self.t_s[k] - t_s) <= tol_s else None
+
 
 @dataclass(frozen=True, eq=False)
 class PoseMeasurement:

@@ -24,12 +24,36 @@ from geoloc.io.atomic import write_text_atomic
 from geoloc.io.generic_csv import write_measurements_csv
 from geoloc.model.lifting import prepare_ground
 from geoloc.model.registration import RegistrationResult, Registrator
-from geoloc.train.evaluate import draw_prior, recall_summary
 from geoloc.types import Drive, PoseMeasurement
 
-__all__ = ["DriveRegistration", "register_drive", "write_registration_outputs"]
+__all__ = ["DriveRegistration", "draw_prior", "recall_summary", "register_drive", "write_registration_outputs"]
 
 log = logging.getLogger(__name__)
+
+
+def draw_prior(xy_yaw: np.ndarray, offset_m: float, offset_deg: float, rng: np.random.Generator) -> np.ndarray:
+    """The ground truth moved uniformly within a disc of ``offset_m`` and by a uniform yaw within ``offset_deg``."""
+    r = offset_m * math.sqrt(rng.random())
+    a = rng.uniform(0, 2 * math.pi)
+    dyaw = math.radians(rng.uniform(-offset_deg, offset_deg))
+    x, y, yaw = (float(v) for v in xy_yaw)
+    return np.array([x + r * math.cos(a), y + r * math.sin(a), float(wrap_angle_rad(yaw + dyaw))])
+
+
+def recall_summary(pos_err_m: np.ndarray, yaw_err_deg: np.ndarray) -> dict:
+    """Recall within 1 and 3 m and within 1 and 3 degrees, and median errors."""
+    n = len(pos_err_m)
+    if n == 0:
+        return {"frames": 0}
+    return {
+        "frames": n,
+        "recall_1m": float(np.mean(pos_err_m <= 1.0)),
+        "recall_3m": float(np.mean(pos_err_m <= 3.0)),
+        "recall_1deg": float(np.mean(yaw_err_deg <= 1.0)),
+        "recall_3deg": float(np.mean(yaw_err_deg <= 3.0)),
+        "median_pos_err_m": float(np.median(pos_err_m)),
+        "median_yaw_err_deg": float(np.median(yaw_err_deg)),
+    }
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,8 +137,8 @@ def register_drive(
         (A worker thread that prepares the next frame while the networks run was measured slower on 2 cores.)"""
         if f.scan_path is None or not f.image_paths:
             return f"missing {', '.join(f.missing) or 'sensor data'}"
-        j = int(np.argmin(np.abs(gt.t_s - f.t_s)))
-        if abs(gt.t_s[j] - f.t_s) > 0.05:
+        j = gt.index_at(f.t_s, 0.05)
+        if j is None:
             return "no ground-truth pose within 0.05 s"
         truth = gt_xy_yaw[j]
         prior = draw_prior(truth, prior_offset_m, prior_offset_deg, np.random.default_rng([seed, f.index]))

@@ -11,6 +11,7 @@ it, inside the image and inside the camera's valid image area (the fisheyes' len
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -19,7 +20,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from geoloc.geometry import inv_T
+from geoloc.geometry import inv_T, transform_points
 from geoloc.types import Camera, LidarScan, Rig
 
 __all__ = ["GroundInput", "resized_size", "image_area_mask", "prepare_ground", "lift_features"]
@@ -74,23 +75,10 @@ def image_area_mask(camera: Camera, size_wh: tuple[int, int]) -> np.ndarray:
     return ok.reshape(h, w)
 
 
-_MASK_CACHE: dict[tuple, np.ndarray] = {}
-
-
-def _cached_area_mask(camera: Camera, size_wh: tuple[int, int]) -> np.ndarray:
-    key = (id(camera.intrinsics), camera.intrinsics, size_wh)
-    if key not in _MASK_CACHE:
-        _MASK_CACHE.clear() if len(_MASK_CACHE) > 64 else None
-        _MASK_CACHE[key] = image_area_mask(camera, size_wh)
-    return _MASK_CACHE[key]
-
-
-def _apply_T(T_a_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
-    """``T_a_b`` applied to points (N, 3), element-wise: a BLAS matrix product here would leave OpenBLAS's worker
-    threads spinning for a while afterwards, taking a core from the networks that run next."""
-    R, t = T_a_b[:3, :3], T_a_b[:3, 3]
-    x, y, z = points_b[:, 0], points_b[:, 1], points_b[:, 2]
-    return np.stack([R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + t[i] for i in range(3)], axis=1)
+@functools.lru_cache(maxsize=64)
+def _cached_area_mask(intrinsics, size_wh: tuple[int, int]) -> np.ndarray:
+    """:func:`image_area_mask` per intrinsics and size (intrinsics are frozen, hence hashable)."""
+    return image_area_mask(Camera("", intrinsics, np.eye(4)), size_wh)
 
 
 def _voxel_keep(points: np.ndarray, voxel_m: float) -> np.ndarray:
@@ -135,7 +123,7 @@ def prepare_ground(
     cams = [c for c in rig.cameras if c.name in images]
     if not cams:
         raise ValueError(f"no image for any camera of the rig ({[c.name for c in rig.cameras]})")
-    pts = _apply_T(rig.T_body_lidar, scan.points_lidar.astype(np.float64))
+    pts = transform_points(rig.T_body_lidar, scan.points_lidar.astype(np.float64))
     inten = scan.intensity
     near = np.hypot(pts[:, 0], pts[:, 1]) <= reach_m
     pts, inten = pts[near], inten[near]
@@ -156,10 +144,10 @@ def prepare_ground(
                 f"{intr.width_px}x{intr.height_px}"
             )
         resized.append(cv2.resize(img, size, interpolation=cv2.INTER_AREA) if size != img.shape[1::-1] else img)
-        uv, ok = intr.project(_apply_T(inv_T(cam.T_body_cam), pts))
+        uv, ok = intr.project(transform_points(inv_T(cam.T_body_cam), pts))
         gx = (uv[:, 0] + 0.5) / intr.width_px * 2.0 - 1.0
         gy = (uv[:, 1] + 0.5) / intr.height_px * 2.0 - 1.0
-        mask = _cached_area_mask(cam, size)
+        mask = _cached_area_mask(cam.intrinsics, size)
         w, h = size
         iu = np.clip(np.floor((gx + 1.0) / 2.0 * w), 0, w - 1).astype(np.int64)
         iv = np.clip(np.floor((gy + 1.0) / 2.0 * h), 0, h - 1).astype(np.int64)

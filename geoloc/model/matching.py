@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from geoloc.geometry import rot_z, wrap_angle_rad
+
 __all__ = [
     "paper_rotations_deg",
     "fft_size",
@@ -228,9 +230,8 @@ def crop_to_world(prior_xy_yaw: np.ndarray, pose_crop: np.ndarray) -> np.ndarray
     Yaw is wrapped to [-pi, pi)."""
     x0, y0, psi = (float(v) for v in prior_xy_yaw)
     p = np.asarray(pose_crop, np.float64)
-    c, s = math.cos(psi), math.sin(psi)
+    R = rot_z(psi)[:2, :2]
     out = np.empty_like(p)
-    out[..., 0] = x0 + c * p[..., 0] - s * p[..., 1]
-    out[..., 1] = y0 + s * p[..., 0] + c * p[..., 1]
-    out[..., 2] = (psi + p[..., 2] + math.pi) % (2 * math.pi) - math.pi
+    out[..., :2] = p[..., :2] @ R.T + (x0, y0)
+    out[..., 2] = wrap_angle_rad(psi + p[..., 2])
     return out

@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from geoloc.aerial.crop import AerialCrop
+from geoloc.geometry import rot_z
 from geoloc.model.config import ModelConfig
 from geoloc.model.grid import splat_rotations
 from geoloc.model.lifting import GroundInput, lift_features
@@ -232,8 +233,7 @@ def volume_cov_crop(
 
 def crop_cov_to_world(cov_crop: np.ndarray, prior_yaw_rad: float) -> np.ndarray:
     """A (forward, left, yaw) covariance of a crop taken at yaw ``prior_yaw_rad`` in world (x, y, yaw)."""
-    c, s = math.cos(prior_yaw_rad), math.sin(prior_yaw_rad)
-    J = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    J = rot_z(prior_yaw_rad)  # (forward, left, yaw) -> (x, y, yaw): a rotation about z
     return J @ cov_crop @ J.T
 
 

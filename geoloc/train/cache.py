@@ -84,12 +84,10 @@ def _frame_gt(drive: Drive) -> tuple[list, np.ndarray]:
     for f in drive.frames:
         if f.scan_path is None or not f.image_paths:
             continue
-        j = int(np.searchsorted(gt.t_s, f.t_s))
-        for k in (j - 1, j):
-            if 0 <= k < len(gt.t_s) and abs(gt.t_s[k] - f.t_s) < 1e-3:
-                keep.append(f)
-                poses.append(xy_yaw[k])
-                break
+        k = gt.index_at(f.t_s, 1e-3)
+        if k is not None:
+            keep.append(f)
+            poses.append(xy_yaw[k])
     return keep, np.asarray(poses).reshape(-1, 3)
 
 
@@ -112,13 +110,13 @@ def build_cache(
     key = cache_key(cfg)
     for root in drive_dirs:
         root = Path(root)
-        drive = open_drive(root)
         where = hashlib.sha1(str(root.resolve()).encode()).hexdigest()[:6]  # drives of one name in many folders
         folder = Path(cache_dir) / f"{root.name}-{where}-{key}"
         index_path = folder / "index.json"
         if index_path.is_file():
             out.append(load_cached_drive(folder))
             continue
+        drive = open_drive(root)  # only when the cache is not complete
         tiles_dir = root / "aerial"
         if not (tiles_dir / "layout.json").is_file():
             raise ValueError(f"{root}: no aerial tile folder (aerial/layout.json) to train on")

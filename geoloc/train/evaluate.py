@@ -4,7 +4,6 @@ and the best hypothesis is compared with the ground truth."""
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -15,35 +14,11 @@ from geoloc.aerial import TileSource
 from geoloc.geo import LocalFrame
 from geoloc.geometry import wrap_angle_rad
 from geoloc.model.config import ModelConfig
+from geoloc.model.drive_registration import draw_prior, recall_summary
 from geoloc.model.registration import RegistrationModel, Registrator
 from geoloc.train.cache import CachedDrive, load_ground
 
 __all__ = ["EvalResult", "draw_prior", "evaluate_cached", "recall_summary"]
-
-
-def draw_prior(xy_yaw: np.ndarray, offset_m: float, offset_deg: float, rng: np.random.Generator) -> np.ndarray:
-    """The ground truth moved uniformly within a disc of ``offset_m`` and by a uniform yaw within ``offset_deg``."""
-    r = offset_m * math.sqrt(rng.random())
-    a = rng.uniform(0, 2 * math.pi)
-    dyaw = math.radians(rng.uniform(-offset_deg, offset_deg))
-    x, y, yaw = (float(v) for v in xy_yaw)
-    return np.array([x + r * math.cos(a), y + r * math.sin(a), float(wrap_angle_rad(yaw + dyaw))])
-
-
-def recall_summary(pos_err_m: np.ndarray, yaw_err_deg: np.ndarray) -> dict:
-    """Recall within 1 and 3 m and within 1 and 3 degrees, and median errors."""
-    n = len(pos_err_m)
-    if n == 0:
-        return {"frames": 0}
-    return {
-        "frames": n,
-        "recall_1m": float(np.mean(pos_err_m <= 1.0)),
-        "recall_3m": float(np.mean(pos_err_m <= 3.0)),
-        "recall_1deg": float(np.mean(yaw_err_deg <= 1.0)),
-        "recall_3deg": float(np.mean(yaw_err_deg <= 3.0)),
-        "median_pos_err_m": float(np.median(pos_err_m)),
-        "median_yaw_err_deg": float(np.median(yaw_err_deg)),
-    }
 
 
 @dataclass(frozen=True, eq=False)

@@ -22,6 +22,7 @@ import torch
 
 from geoloc.aerial import TileSource
 from geoloc.geo import LocalFrame
+from geoloc.geometry import rot_z
 from geoloc.model.config import ModelConfig
 from geoloc.model.registration import aerial_batch, ground_batch
 from geoloc.train.cache import CachedDrive, load_ground
@@ -128,12 +129,9 @@ class SampleMaker:
         flip = bool(aug.flip and rng.random() < 0.5)
         psi_crop = psi - math.radians(self.rotations_deg[subset[k]]) - beta
         # vehicle in the crop frame: forward = -dv q, left = -du q; crop centre = vehicle - R(psi_crop) (fwd, left)
-        fwd, left = -dv * cfg.mpp, -du * cfg.mpp
-        c, s = math.cos(psi_crop), math.sin(psi_crop)
-        cx, cy = x - (c * fwd - s * left), y - (s * fwd + c * left)
+        cx, cy = np.array([x, y]) - rot_z(psi_crop)[:2, :2] @ np.array([-dv * cfg.mpp, -du * cfg.mpp])
         crop = self._tiles_of(drive).crop_local(LocalFrame(drive.anchor), cx, cy, psi_crop, cfg.mpp, cfg.aerial_size_px)
-        cb, sb = math.cos(beta), math.sin(beta)
-        xy = g.xy_body_m.astype(np.float64) @ np.array([[cb, sb], [-sb, cb]])  # rows turned by +beta
+        xy = g.xy_body_m.astype(np.float64) @ rot_z(beta)[:2, :2].T  # the points turned by +beta
         image, valid = crop.image, crop.valid
         if flip:
             image, valid = image[:, ::-1], valid[:, ::-1]
