@@ -143,14 +143,14 @@ def fft_vs_direct(cfg, repeats: int = 3) -> dict:
     }
 
 
-def training_speed(work: Path, steps: int) -> dict:
+def training_speed(work: Path, town: str, steps: int) -> dict:
     """Samples per second of the default training step (configs/train/default.yaml) on the benchmark town."""
     from geoloc.train.cache import build_cache
     from geoloc.train.pipeline import load_train_config
     from geoloc.train.trainer import Trainer
 
     cfg = load_train_config()
-    drives = build_cache([work / "towns" / "urban_3001"], work / "cache", cfg.model, progress=False)
+    drives = build_cache([work / "towns" / town], work / "cache", cfg.model, progress=False)
     tr = Trainer(cfg, drives, [], work / "train_speed", progress=False)
     times = [tr.train_step()["step_s"] for _ in range(steps + 2)][2:]
     return {"steps": steps, "step_s_mean": float(np.mean(times)), "samples_per_s": float(1.0 / np.mean(times)),
@@ -165,9 +165,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frames", type=int, default=40)
     p.add_argument("--train-steps", type=int, default=10)
     p.add_argument("--out", default=str(here / "results" / "bench_registration_speed.json"))
+    p.add_argument("--town", default="3001:urban", metavar="SEED:STYLE", help="the town to time on")
     args = p.parse_args(argv)
     work = Path(args.work)
-    data = TrainDataConfig(train=[TownSpec(3001, "urban")], val=[], duration_s=60.0,
+    seed, style = args.town.split(":")
+    data = TrainDataConfig(train=[TownSpec(int(seed), style)], val=[], duration_s=60.0,
                            sim_overrides=["render_every=10", "preview=false"])  # fmt: skip
     root = generate_towns(work / "towns", data, split="train")["train"][0]
     model, info = load_model(args.model)
@@ -178,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     fps = e2e["frames_per_s"]
     parts = time_frames(model, drive, tiles, args.frames)
     fft = fft_vs_direct(model.cfg)
-    train = training_speed(work, args.train_steps)
+    train = training_speed(work, root.name, args.train_steps)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
     print(f"machine: {_cpu_name()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}")
