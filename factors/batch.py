@@ -2,10 +2,12 @@
 
 As an Estimator, :class:`BatchSmoother` records epochs while it is stepped (IMU preintegrated between epochs,
 measurements kept) and returns the IMU prediction as its "causal" state; :meth:`BatchSmoother.smooth` (called
-by ``final_trajectory``) builds the whole graph, optimises it and computes marginal covariances. Initial values:
-dead reckoning from the previous epoch's initial value, reset to each measurement (position, and yaw when
-measured). :meth:`BatchSmoother.second_pass` takes a callable that turns the smoothed trajectory into new
-measurements (re-registration around it) and smooths again from the first solution.
+by ``final_trajectory``) builds the whole graph, optimises it and computes marginal covariances. Initial values
+(``batch.initialization``): dead reckoning from the previous epoch's initial value, moved at each epoch to the
+state of a gated EKF run alongside (``gated_ekf``: a wrong measurement the gate rejects never becomes a start
+value, so the robust kernel starts in the right basin), or to each measurement (``measurements``).
+:meth:`BatchSmoother.second_pass` takes a callable that turns the smoothed trajectory into new measurements
+(re-registration around it) and smooths again from the first solution.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -21,13 +23,19 @@ import numpy as np
 from factors.config import BatchEstimatorConfig
 from factors.graph import GraphBuilder, NavEstimate, X, insert_state, state_from_values
 from factors.imu import ImuBuffer
+from geoloc.estimation.ekf import EkfConfig, EkfEstimator
 from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
-from geoloc.geometry import rot_z, yaw_of_R
+from geoloc.geometry import rot_z, wrap_angle_rad, yaw_of_R
 from geoloc.types import ImuSamples, PoseMeasurement
 
 __all__ = ["BatchSmoother", "BatchResult", "Remeasure"]
 
 log = logging.getLogger(__name__)
+
+#: batch.initialization values
+INITIALIZATIONS = ("gated_ekf", "measurements")
+#: batch.optimizer values
+OPTIMIZERS = ("lm", "gnc")
 
 #: the second-pass hook: smoothed trajectory -> the new measurements (each at an existing epoch time)
 Remeasure = Callable[[Trajectory], Sequence[PoseMeasurement]]
@@ -66,15 +74,31 @@ class BatchSmoother(Estimator):
 
     name = "batch"
 
-    def __init__(self, cfg: BatchEstimatorConfig | None = None, T_body_imu: np.ndarray | None = None):
+    def __init__(
+        self,
+        cfg: BatchEstimatorConfig | None = None,
+        T_body_imu: np.ndarray | None = None,
+        initializer_cfg: EkfConfig | None = None,
+    ):
         self.cfg = cfg or BatchEstimatorConfig()
         self.T_body_imu = T_body_imu
+        self.initializer_cfg = initializer_cfg
         self.result: BatchResult | None = None
+        self.downweighted_t_s: list[float] = []  # measurements the robust kernel down-weights at the solution
+        if self.cfg.batch.optimizer not in OPTIMIZERS:
+            raise ValueError(f"batch.optimizer: {self.cfg.batch.optimizer!r} is not one of {list(OPTIMIZERS)}")
+        if self.cfg.batch.initialization not in INITIALIZATIONS:
+            raise ValueError(
+                f"batch.initialization: {self.cfg.batch.initialization!r} is not one of {list(INITIALIZATIONS)}"
+            )
 
     # ------------------------------------------------------------------ interface
 
     def initialize(self, t0_s: float, initial: InitialState) -> None:
         self._builder = GraphBuilder(self.cfg.graph, self.T_body_imu)
+        plain = replace(self.cfg.graph, measurement=replace(self.cfg.graph.measurement, robust="none"))
+        self._plain_builder = GraphBuilder(plain, self.T_body_imu)
+        self._gnc_outliers = set()
         self._prior_graph, _, state = self._builder.initial(t0_s, initial)
         self._imu = ImuBuffer(self._builder.params, t0_s, self.cfg.graph.imu.max_gap_s)
         self._t_s = [float(t0_s)]
@@ -82,10 +106,16 @@ class BatchSmoother(Estimator):
         self._measurements: list[PoseMeasurement | None] = [None]
         self._guess: list[NavEstimate] = [state]
         self._causal: list[StateEstimate] = [state.to_state(None, initial.cov_xy_yaw)]
+        self._ekf: EkfEstimator | None = None
+        if self.cfg.batch.initialization == "gated_ekf":
+            self._ekf = EkfEstimator(self.initializer_cfg, self.T_body_imu)
+            self._ekf.initialize(t0_s, initial)
         self.result = None
 
     def add_imu(self, samples: ImuSamples) -> None:
         self._imu.add(samples)
+        if self._ekf is not None:
+            self._ekf.add_imu(samples)
 
     def predict(self, t_s: float) -> StateEstimate:
         pim = self._builder.new_pim(self._guess[-1].bias)
@@ -103,7 +133,10 @@ class BatchSmoother(Estimator):
         self._t_s.append(t_s)
         self._pims.append(pim)
         self._measurements.append(measurement)
-        self._guess.append(_snap(predicted, measurement))
+        if self._ekf is not None:
+            self._guess.append(_snap_to_state(predicted, self._ekf.step(t_s, measurement)))
+        else:
+            self._guess.append(_snap(predicted, measurement))
         self.result = None
         return self._causal[-1]
 
@@ -120,26 +153,38 @@ class BatchSmoother(Estimator):
     # ------------------------------------------------------------------ smoothing
 
     def smooth(self, initial_values: gtsam.Values | None = None) -> BatchResult:
-        """Builds the graph of every epoch and optimises it (and the non-holonomic refreezing passes)."""
+        """Builds the graph of every epoch and optimises it (and the non-holonomic refreezing passes).
+
+        With ``batch.optimizer=gnc`` the first pass is graduated non-convexity over the plain (Gaussian)
+        measurement factors, every other factor a known inlier; the measurements it ends up rejecting (weight
+        below 1/2) are left out of the later passes, which run LM with the configured kernel.
+        """
         values = initial_values if initial_values is not None else self._initial_values()
         passes = 1 + (self.cfg.batch.nonholonomic_passes if self.cfg.graph.constraints.nonholonomic else 0)
         t_opt = 0.0
+        self._gnc_outliers: set[int] = set()
         for p in range(passes):
-            graph = self._build_graph(values if p > 0 else None)
+            gnc = p == 0 and self.cfg.batch.optimizer == "gnc"
+            graph, meas_idx = self._build_graph(values if p > 0 else None, plain=gnc)
             t0 = time.perf_counter()
             initial_error = graph.error(values)
             params = gtsam.LevenbergMarquardtParams()
             params.setMaxIterations(self.cfg.batch.max_iterations)
             params.setRelativeErrorTol(self.cfg.batch.relative_error_tol)
-            optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
-            values = optimizer.optimize()
+            if gnc:
+                values = self._gnc(graph, values, params, meas_idx)
+                iterations = -1
+            else:
+                optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+                values = optimizer.optimize()
+                iterations = int(optimizer.iterations())
             t_opt += time.perf_counter() - t0
         t0 = time.perf_counter()
         states = self._states(graph, values)
         t_cov = time.perf_counter() - t0
         self.result = BatchResult(
             trajectory=Trajectory.from_states(states, "batch"),
-            iterations=int(optimizer.iterations()),
+            iterations=iterations,
             initial_error=float(initial_error),
             final_error=float(graph.error(values)),
             optimize_s=t_opt,
@@ -179,14 +224,43 @@ class BatchSmoother(Estimator):
         self._measurements = measurements
         return self.smooth(first.values)
 
-    def _build_graph(self, linearisation: gtsam.Values | None) -> gtsam.NonlinearFactorGraph:
-        """The full graph; frozen directions (non-holonomic) come from ``linearisation`` or the initial guess."""
+    def _build_graph(
+        self, linearisation: gtsam.Values | None, plain: bool = False
+    ) -> tuple[gtsam.NonlinearFactorGraph, dict[int, int]]:
+        """The full graph; frozen directions (non-holonomic) come from ``linearisation`` or the initial guess.
+
+        Args:
+            linearisation: where the frozen directions are taken, or None for the initial guess.
+            plain: measurement factors without the robust kernel (for GNC).
+
+        Returns:
+            (graph, factor index -> epoch of every measurement factor); epochs GNC rejected are left out.
+        """
         graph = gtsam.NonlinearFactorGraph()
         graph.push_back(self._prior_graph)
+        builder = self._plain_builder if plain else self._builder
+        meas_idx: dict[int, int] = {}
         for k in range(1, len(self._t_s)):
             ref = state_from_values(linearisation, k, self._t_s[k]) if linearisation is not None else self._guess[k]
-            graph.push_back(self._builder.epoch(k, self._pims[k], self._measurements[k], ref))
-        return graph
+            m = self._measurements[k] if k not in self._gnc_outliers else None
+            before = graph.size()
+            graph.push_back(builder.epoch(k, self._pims[k], m, ref))
+            if m is not None:
+                meas_idx[before + 1] = k  # GraphBuilder.epoch: IMU factor, then the measurement factor
+        return graph, meas_idx
+
+    def _gnc(self, graph, values: gtsam.Values, lm_params, meas_idx: dict[int, int]) -> gtsam.Values:
+        """Graduated non-convexity (Geman-McClure) over the measurement factors; records the rejected epochs."""
+        params = gtsam.GncLMParams(lm_params)
+        params.setLossType(gtsam.GncLossType.GM)
+        params.setKnownInliers([i for i in range(graph.size()) if i not in meas_idx])
+        optimizer = gtsam.GncLMOptimizer(graph, values, params)
+        # inlier threshold on the factor error 0.5 * r^2: Mahalanobis distance robust_k, as the kernel's
+        optimizer.setInlierCostThresholds(0.5 * self.cfg.graph.measurement.robust_k**2)
+        result = optimizer.optimize()
+        weights = np.asarray(optimizer.getWeights())
+        self._gnc_outliers = {k for i, k in meas_idx.items() if weights[i] < 0.5}
+        return result
 
     def _initial_values(self) -> gtsam.Values:
         values = gtsam.Values()
@@ -205,7 +279,45 @@ class BatchSmoother(Estimator):
         for k, t in enumerate(self._t_s):
             cov = np.asarray(marginals.marginalCovariance(X(k))) if marginals is not None else None
             out.append(state_from_values(values, k, t).to_state(cov))
+        self.downweighted_t_s = self._downweighted(out)
         return out
+
+    def _downweighted(self, states: list[StateEstimate]) -> list[float]:
+        """Times of the measurements GNC rejected and of those whose Mahalanobis distance to the solution exceeds
+        the kernel's threshold (Huber: weight below 1; Cauchy: below 1/2)."""
+        mcfg = self.cfg.graph.measurement
+        out = []
+        for k, (m, s) in enumerate(zip(self._measurements, states, strict=True)):
+            if m is None:
+                continue
+            if k in self._gnc_outliers:
+                out.append(m.t_s)
+                continue
+            if mcfg.robust == "none":
+                continue
+            d = 3 if m.has_yaw else 2
+            y = np.asarray(m.z, np.float64) - s.xy_yaw[:d]
+            if d == 3:
+                y[2] = wrap_angle_rad(y[2])
+            if float(y @ np.linalg.solve(np.asarray(m.cov) * mcfg.cov_scale, y)) > mcfg.robust_k**2:
+                out.append(m.t_s)
+        if out:
+            log.info("batch: %d of %d measurements rejected or down-weighted", len(out), self._n_measurements())
+        return out
+
+    def _n_measurements(self) -> int:
+        return sum(m is not None for m in self._measurements)
+
+
+def _snap_to_state(predicted: NavEstimate, state: StateEstimate) -> NavEstimate:
+    """The initial value at an epoch: the prediction moved to a planar state (x, y, yaw, horizontal velocity)."""
+    T = predicted.pose_world_body.matrix().copy()
+    x, y, yaw = state.xy_yaw
+    T[:2, 3] = (x, y)
+    T[:3, :3] = rot_z(float(yaw) - float(yaw_of_R(T[:3, :3]))) @ T[:3, :3]
+    v = np.asarray(predicted.velocity_world_mps, np.float64).copy()
+    v[:2] = state.velocity_world_mps[:2]
+    return NavEstimate(predicted.t_s, gtsam.Pose3(T), v, predicted.bias)
 
 
 def _snap(predicted: NavEstimate, measurement: PoseMeasurement | None) -> NavEstimate:

@@ -24,7 +24,8 @@ __all__ = [
 
 @dataclass
 class ImuPreintegrationConfig:
-    """IMU noise as the estimator assumes it (defaults: the KITTI OXTS RT3003 figures of gtsam's example data).
+    """IMU noise as the estimator assumes it (defaults: the KITTI OXTS RT3003 white-noise figures of gtsam's example
+    data; the bias random walks 6x and 3.4x its figures, so that IMUs whose bias wanders more are still tracked).
 
     Attributes:
         accel_noise_density_mps2_rthz: accelerometer white-noise density, (m/s^2)/sqrt(Hz).
@@ -40,8 +41,8 @@ class ImuPreintegrationConfig:
 
     accel_noise_density_mps2_rthz: float = 0.01
     gyro_noise_density_radps_rthz: float = 0.000175
-    accel_bias_rw_mps2_rts: float = 0.000167
-    gyro_bias_rw_radps_rts: float = 2.91e-6
+    accel_bias_rw_mps2_rts: float = 1.0e-3
+    gyro_bias_rw_radps_rts: float = 1.0e-5
     integration_noise_density_mps_rthz: float = 1e-4
     gravity_mps2: float = 9.81
     max_gap_s: float = 0.5
@@ -75,8 +76,8 @@ class MeasurementFactorConfig:
         cov_scale: every measurement covariance is multiplied by this (a tuning knob for miscalibrated sources).
     """
 
-    robust: str = "none"
-    robust_k: float = 1.345
+    robust: str = "cauchy"
+    robust_k: float = 3.0
     loose_sigma: float = 1e3
     cov_scale: float = 1.0
 
@@ -127,6 +128,15 @@ class Isam2Config:
             500-state window); otherwise it keeps its causal covariance.
         fallback_cov_inflation: on an IndeterminantLinearSystem, the smoother is re-seeded from the last good
             estimate with its covariance multiplied by this.
+        gate: leave out measurements whose Mahalanobis distance to the predicted state (its marginal plus the
+            measurement's covariance) exceeds the chi-square quantile ``gate_probability`` (3 dof with yaw, 2
+            without); the accepted ones enter as Gaussian factors (the gate replaces the graph's kernel online).
+            Off: every measurement enters with the graph's kernel.
+        gate_probability: that quantile's probability.
+        reset_after_s: when the gate rejects a measurement and none was accepted for longer than this, the
+            measurements are accepted until they have passed the gate for ``recovered_after_s``: a smoother lost
+            beyond its own gate recovers, as the EKF does. 0 disables.
+        recovered_after_s: see ``reset_after_s``.
     """
 
     lag_s: float = 30.0
@@ -137,6 +147,10 @@ class Isam2Config:
     causal_covariance: bool = True
     smoothed_covariance: bool = False
     fallback_cov_inflation: float = 4.0
+    gate: bool = True
+    gate_probability: float = 0.9999
+    reset_after_s: float = 5.0
+    recovered_after_s: float = 1.0
 
 
 @dataclass
@@ -148,12 +162,19 @@ class BatchConfig:
         relative_error_tol: LM stopping criterion.
         covariance: compute marginal covariances of every pose (Marginals; the slow part on long drives).
         nonholonomic_passes: with the non-holonomic constraint, re-linearise its frozen directions this many times.
+        initialization: where LM starts: ``gated_ekf`` (the IMU prediction moved to the state of an EKF run
+            alongside, whose chi-square gate keeps outliers out of the start: docs/estimators.md), or
+            ``measurements`` (the IMU prediction moved to every measurement, outliers included).
+        optimizer: ``lm`` (Levenberg-Marquardt with the graph's kernel) or ``gnc`` (graduated non-convexity first,
+            which needs no good start: docs/estimators.md, "Robustness").
     """
 
     max_iterations: int = 100
     relative_error_tol: float = 1e-7
     covariance: bool = True
     nonholonomic_passes: int = 1
+    initialization: str = "gated_ekf"
+    optimizer: str = "lm"
 
 
 @dataclass

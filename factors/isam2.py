@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 from collections import deque
+from dataclasses import replace
 
 import gtsam
 import numpy as np
@@ -26,8 +27,10 @@ import numpy as np
 from factors.config import Isam2EstimatorConfig
 from factors.graph import B, GraphBuilder, NavEstimate, V, X, insert_state
 from factors.imu import ImuBuffer
-from factors.noise import diagonal_sigmas, xy_yaw_cov_of_pose_cov
+from factors.noise import diagonal_sigmas, pose_information_xy_yaw, xy_yaw_cov_of_pose_cov
+from geoloc.estimation.ekf import chi2_quantile
 from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
+from geoloc.geometry import rot_z, wrap_angle_rad, yaw_of_R
 from geoloc.types import ImuSamples, PoseMeasurement
 
 __all__ = ["Isam2Estimator"]
@@ -53,11 +56,17 @@ class Isam2Estimator(Estimator):
         self.fallbacks: list[tuple[float, str]] = []
         self.update_times_s: list[float] = []  # wall time of each smoother update
         self.update_cpu_times_s: list[float] = []  # CPU time of the process during each update (load-independent)
+        self.rejected_t_s: list[float] = []  # measurements the gate left out
+        self.resets_t_s: list[float] = []  # measurements the smoother was re-seeded at
 
     # ------------------------------------------------------------------ interface
 
     def initialize(self, t0_s: float, initial: InitialState) -> None:
         self._builder = GraphBuilder(self.cfg.graph, self.T_body_imu)
+        plain = replace(self.cfg.graph, measurement=replace(self.cfg.graph.measurement, robust="none"))
+        self._plain_builder = GraphBuilder(plain, self.T_body_imu)  # measurements behind the gate
+        self._recovering = False
+        self._t_passing_since_s: float | None = None
         self._factorization = self.cfg.isam2.factorization
         graph, values, state = self._builder.initial(t0_s, initial)
         self._imu = ImuBuffer(self._builder.params, t0_s, self.cfg.graph.imu.max_gap_s)
@@ -67,6 +76,8 @@ class Isam2Estimator(Estimator):
         self._window: deque[int] = deque()
         self._frozen: dict[int, StateEstimate] = {}
         self._causal: list[StateEstimate] = []
+        self._t_accepted_s = float(t0_s)
+        self.rejected_t_s, self.resets_t_s = [], []
         self._update(graph, values, self._stamps(0, t0_s))
         self._window.append(0)
         self._last = state
@@ -81,13 +92,16 @@ class Isam2Estimator(Estimator):
         the velocity uncertainty times the elapsed time to the last state's (cross terms neglected)."""
         pim = self._builder.new_pim(self._last.bias)
         self._imu.integrate_to(pim, t_s, consume=False)
-        pred = self._last.predict(pim, t_s)
+        return self._last.predict(pim, t_s).to_state(None, self._predicted_cov(pim, t_s))
+
+    def _predicted_cov(self, pim, t_s: float) -> np.ndarray:
+        """(x, y, yaw) covariance of the IMU prediction to ``t_s``, shape (3, 3): see :meth:`predict`."""
         dt = t_s - self._last.t_s
         R = self._last.pose_world_body.rotation().matrix()
         Q = np.asarray(pim.preintMeasCov())[:6, :6]  # [rot, pos] in the last body frame
         cov = self._last_cov_xy_yaw + xy_yaw_cov_of_pose_cov(Q, R)
         cov[:2, :2] += dt**2 * self._last_cov_vel[:2, :2]
-        return pred.to_state(None, cov)
+        return cov
 
     def step(self, t_s: float, measurement: PoseMeasurement | None = None) -> StateEstimate:
         t_s = float(t_s)
@@ -97,18 +111,117 @@ class Isam2Estimator(Estimator):
         self._imu.integrate_to(pim, t_s)
         k = self._k + 1
         predicted = self._last.predict(pim, t_s)
-        graph = self._builder.epoch(k, pim, measurement, predicted)
+        gated = measurement is not None and self.cfg.isam2.gate and self.cfg.isam2.causal_covariance
+        first = None if gated else measurement
+        graph = self._builder.epoch(k, pim, first, predicted)
         values = gtsam.Values()
         insert_state(values, k, predicted)
         self._freeze_leaving(t_s)
         try:
             self._update(graph, values, self._stamps(k, t_s))
         except RuntimeError as e:
-            self._fallback(k, t_s, pim, measurement, predicted, e)
+            self._fallback(k, t_s, pim, first, predicted, e)
         self._k = k
         self._t_s.append(t_s)
         self._window.append(k)
+        if measurement is not None and not gated:
+            self._t_accepted_s = measurement.t_s
+        if gated:
+            assert measurement is not None
+            self._gated_update(k, measurement, predicted.pose_world_body.z())
         return self._read_current(k, None)
+
+    # ------------------------------------------------------------------ gate
+
+    def _gated_update(self, k: int, m: PoseMeasurement, z_m: float) -> None:
+        """The gate, as the EKF's: measurement ``m`` against state ``k`` as predicted by everything before it (its
+        marginal, cross terms included). Accepted, it is added as a Gaussian factor (the gate is the outlier test:
+        a kernel whitened by the measurement's own covariance would also discount good measurements whenever the
+        prediction is much less certain than they are; docs/estimators.md, "Robustness"). Rejected, it is left
+        out, unless nothing was accepted for ``reset_after_s``: then measurements are accepted until they have
+        passed the gate for ``recovered_after_s`` (recovery)."""
+        c = self.cfg.isam2
+        d = 3 if m.has_yaw else 2
+        pred = self._estimate_at(k)
+        R = pred.pose_world_body.rotation().matrix()
+        cov_pose = np.asarray(self._smoother.marginalCovariance(X(k)))
+        P = xy_yaw_cov_of_pose_cov(cov_pose, R)[:d, :d]
+        y = np.asarray(m.z, np.float64) - pred.to_state(None, P).xy_yaw[:d]
+        if d == 3:
+            y[2] = wrap_angle_rad(y[2])
+        S = P + np.asarray(m.cov) * self.cfg.graph.measurement.cov_scale
+        d2 = float(y @ np.linalg.solve(S, y))
+        passed = d2 <= chi2_quantile(c.gate_probability, d)
+        if not passed:
+            self._t_passing_since_s = None
+        elif self._t_passing_since_s is None:
+            self._t_passing_since_s = m.t_s
+        if self._recovering and passed and m.t_s - self._t_passing_since_s >= c.recovered_after_s:
+            log.info("iSAM2: measurements pass the gate again since t=%.3f s: recovered", self._t_passing_since_s)
+            self._recovering = False
+        if not passed:
+            self.rejected_t_s.append(m.t_s)
+            if not self._recovering and 0 < c.reset_after_s < m.t_s - self._t_accepted_s:
+                log.warning(
+                    "iSAM2: no measurement accepted for %.1f s; accepting measurements from t=%.3f s until they "
+                    "pass the gate again",
+                    m.t_s - self._t_accepted_s,
+                    m.t_s,
+                )
+                self.resets_t_s.append(m.t_s)
+                self._recovering = True
+                self._reseed_at(k, m, pred)
+                return
+            if not self._recovering:
+                log.debug("iSAM2: measurement at t=%.3f s rejected (Mahalanobis^2 %.1f)", m.t_s, d2)
+                return
+        self._t_accepted_s = m.t_s
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(self._plain_builder.measurement_factor(k, m, z_m))
+        try:
+            self._update(graph, gtsam.Values(), {})
+        except RuntimeError as e:  # re-seed at the predicted state k, then add the measurement again
+            reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            log.warning("iSAM2 update at t=%.3f s failed (%s): re-seeding from the last good state", m.t_s, reason)
+            self.fallbacks.append((m.t_s, reason))
+            for j in self._window:
+                if j not in self._frozen and j != k:
+                    self._frozen[j] = self._causal[j]
+            self._window.clear()
+            self._window.append(k)
+            self._last, self._last_cov_pose = pred, cov_pose
+            self._smoother = self._new_smoother("QR")
+            seed, values = self._seed_factors()
+            self._update(seed, values, self._stamps(k, pred.t_s))
+            try:
+                self._update(graph, gtsam.Values(), {})
+            except RuntimeError:
+                log.warning("iSAM2: measurement at t=%.3f s left out after re-seeding", m.t_s)
+
+    def _reseed_at(self, k: int, m: PoseMeasurement, state: NavEstimate) -> None:
+        """Restarts the smoother at state ``k`` moved onto measurement ``m``: the IMU chain that led the estimate
+        astray is cut, the pose prior is the measurement's covariance, velocity and bias keep their estimates
+        with loose priors (the velocity at least 1 m/s sigma)."""
+        T = state.pose_world_body.matrix().copy()
+        T[:2, 3] = m.xy_m
+        cov = np.diag([1.0, 1.0, np.deg2rad(5.0) ** 2])  # yaw unknown to 5 deg when not measured
+        cov[:2, :2] = np.asarray(m.cov)[:2, :2]
+        if m.has_yaw:
+            T[:3, :3] = rot_z(float(m.yaw_rad) - float(yaw_of_R(T[:3, :3]))) @ T[:3, :3]
+            cov = np.asarray(m.cov, np.float64)
+        pcfg = self.cfg.graph.prior
+        info = pose_information_xy_yaw(cov, T[:3, :3], pcfg.roll_pitch_sigma_rad, pcfg.z_sigma_m)
+        for j in self._window:  # what the old smoother knew
+            if j not in self._frozen and j != k:
+                self._frozen[j] = self._causal[j]
+        self._window.clear()
+        self._window.append(k)
+        self._last = NavEstimate(state.t_s, gtsam.Pose3(T), state.velocity_world_mps, state.bias)
+        self._last_cov_pose = np.linalg.inv(info) / self.cfg.isam2.fallback_cov_inflation  # not inflated
+        self._last_cov_vel = np.asarray(self._smoother.marginalCovariance(V(k))) + np.eye(3)
+        self._smoother = self._new_smoother()
+        graph, values = self._seed_factors()
+        self._update(graph, values, self._stamps(k, state.t_s))
 
     def causal_trajectory(self) -> Trajectory:
         return Trajectory.from_states(self._causal, "isam2_online")

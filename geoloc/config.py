@@ -12,7 +12,7 @@ Example::
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -33,17 +33,33 @@ def config_dir() -> Path:
     return Path(__file__).resolve().parent.parent / "configs"
 
 
+def _load_yaml(path: str | Path):
+    p = Path(path)
+    if not p.exists() and (config_dir() / p).exists():
+        p = config_dir() / p
+    if not p.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    try:
+        return OmegaConf.load(p)
+    except Exception as e:  # yaml errors come in several types
+        raise ConfigError(f"{p}: cannot parse YAML: {e}") from e
+
+
 def load_config(
     schema: type[T],
     path: str | Path | None = None,
     overrides: Sequence[str] = (),
+    sections: Mapping[str, str | Path] | None = None,
 ) -> T:
-    """Loads a config: schema defaults, then the YAML file, then ``key=value`` overrides (dotted keys).
+    """Loads a config: schema defaults, then shared section files, then the YAML file, then ``key=value``
+    overrides (dotted keys).
 
     Args:
         schema: a dataclass type.
         path: YAML file; a relative path that does not exist is looked up in :func:`config_dir`.
         overrides: e.g. ``["imu.accel_noise_density_mps2_rthz=0.02", "gate_sigma=5"]``.
+        sections: key -> YAML file whose content becomes that key before ``path`` is applied (one file shared
+            by several configs, e.g. ``{"graph": "estimators/graph.yaml"}``; ``path`` may still override it).
 
     Returns:
         An instance of ``schema``.
@@ -53,16 +69,10 @@ def load_config(
     """
     base = OmegaConf.structured(schema)
     layers = [base]
+    for key, section_path in (sections or {}).items():
+        layers.append(OmegaConf.create({key: _load_yaml(section_path)}))
     if path is not None:
-        p = Path(path)
-        if not p.exists() and (config_dir() / p).exists():
-            p = config_dir() / p
-        if not p.is_file():
-            raise ConfigError(f"{path}: config file not found")
-        try:
-            layers.append(OmegaConf.load(p))
-        except Exception as e:  # yaml errors come in several types
-            raise ConfigError(f"{p}: cannot parse YAML: {e}") from e
+        layers.append(_load_yaml(path))
     for item in overrides:
         if "=" not in item:
             raise ConfigError(f"override {item!r}: expected key=value")
@@ -72,7 +82,8 @@ def load_config(
             merged = OmegaConf.merge(merged, OmegaConf.from_dotlist(list(overrides)))
         obj = OmegaConf.to_object(merged)
     except (OmegaConfBaseException, ValueError) as e:  # ValueError: a schema's own __post_init__ check
-        where = f"{path}" if path is not None else "overrides"
+        files = [*(str(v) for v in (sections or {}).values()), *([str(path)] if path is not None else [])]
+        where = " + ".join(files) if files else "overrides"
         if path is not None and overrides:
             where += f" with overrides {list(overrides)}"
         raise ConfigError(f"{where}: {e}".replace("\n", "; ")) from e

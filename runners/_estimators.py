@@ -75,6 +75,11 @@ CONFIG_FILES = {
     "isam2": "estimators/isam2.yaml",
     "batch": "estimators/batch.yaml",
 }
+#: files shared by several estimators' configs, loaded as a section before the estimator's own file
+SHARED_SECTIONS = {
+    "isam2": {"graph": "estimators/graph.yaml"},
+    "batch": {"graph": "estimators/graph.yaml"},
+}
 #: the sections of a profile (configs/profiles/*.yaml)
 PROFILE_SECTIONS = ("start", "metrics", "measurements", "validation", *ESTIMATORS)
 TABLE_KEYS = ("ape_mean_m", "ape_rmse_m", "ape_median_m", "ape_max_m", "yaw_mean_deg", "tracked")
@@ -254,8 +259,9 @@ def _schema(name: str):
 
 
 def load_estimator_config(name: str, path: str | None = None, overrides: Sequence[str] = ()):
-    """The config of estimator ``name``: its schema, ``path`` (default: its file in configs/), overrides."""
-    return load_config(_schema(name), path or CONFIG_FILES[name], overrides)
+    """The config of estimator ``name``: its schema, the shared files (:data:`SHARED_SECTIONS`: the graph of iSAM2
+    and batch), ``path`` (default: its file in configs/), overrides."""
+    return load_config(_schema(name), path or CONFIG_FILES[name], overrides, SHARED_SECTIONS.get(name))
 
 
 def build_estimator(name: str, cfg=None, T_body_imu: np.ndarray | None = None) -> Estimator:
@@ -276,7 +282,8 @@ def build_estimator(name: str, cfg=None, T_body_imu: np.ndarray | None = None) -
     if name == "batch":
         from factors.batch import BatchSmoother
 
-        return BatchSmoother(cfg, T_body_imu)
+        # the gated EKF that initialises LM runs with the EKF's shipped config
+        return BatchSmoother(cfg, T_body_imu, load_estimator_config("ekf"))
     raise ValueError(f"unknown estimator {name!r}; expected one of {ESTIMATORS}")
 
 
@@ -437,10 +444,20 @@ def _statistics(name: str, est: Estimator) -> dict:
             "update_ms_median": float(np.median(ut) * 1e3) if len(ut) else None,
             "update_ms_p95": float(np.percentile(ut, 95) * 1e3) if len(ut) else None,
             "fallbacks": [{"t_s": t, "reason": r} for t, r in est.fallbacks],  # type: ignore[attr-defined]
+            "rejected": len(est.rejected_t_s),  # type: ignore[attr-defined]
+            "resets": len(est.resets_t_s),  # type: ignore[attr-defined]
+            "rejected_t_s": list(est.rejected_t_s),  # type: ignore[attr-defined]
+            "resets_t_s": list(est.resets_t_s),  # type: ignore[attr-defined]
         }
     if name == "batch":
         r = est.result  # type: ignore[attr-defined]
-        return {"lm_iterations": r.iterations, "optimize_s": r.optimize_s, "covariance_s": r.covariance_s}
+        return {
+            "lm_iterations": r.iterations,
+            "optimize_s": r.optimize_s,
+            "covariance_s": r.covariance_s,
+            "downweighted": len(est.downweighted_t_s),  # type: ignore[attr-defined]
+            "downweighted_t_s": list(est.downweighted_t_s),  # type: ignore[attr-defined]
+        }
     stats = getattr(est, "stats", None)
     return {"stats": dict(stats)} if stats else {}
 

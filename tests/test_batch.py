@@ -42,6 +42,7 @@ def test_robust_kernel_rejects_gross_outliers():
     clean, dirty = sim_case(), sim_case(outlier_fraction=0.2)
     graph = graph_config_for(clean.noise)
     robust = replace(graph, measurement=replace(graph.measurement, robust="cauchy", robust_k=2.0))
+    graph = replace(graph, measurement=replace(graph.measurement, robust="none"))
     cfg = BatchConfig(covariance=False)
     ape_clean = evaluate_trajectory(run_batch(clean, BatchEstimatorConfig(robust, cfg))[1], clean.ground_truth)
     ape_robust = evaluate_trajectory(run_batch(dirty, BatchEstimatorConfig(robust, cfg))[1], dirty.ground_truth)

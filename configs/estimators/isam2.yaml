@@ -1,31 +1,6 @@
 # Online fixed-lag iSAM2 (factors.isam2); schema: factors.config.Isam2EstimatorConfig. See docs/estimators.md.
-# IMU noise: continuous-time densities as GTSAM takes them; defaults are the KITTI OXTS figures of gtsam's example
-# metadata (also geoloc.sim.imu.ImuNoiseConfig's defaults).
-graph:
-  imu:
-    accel_noise_density_mps2_rthz: 0.01        # (m/s^2)/sqrt(Hz)
-    gyro_noise_density_radps_rthz: 1.75e-4     # (rad/s)/sqrt(Hz)
-    accel_bias_rw_mps2_rts: 1.67e-4            # (m/s^2)/sqrt(s)
-    gyro_bias_rw_radps_rts: 2.91e-6            # (rad/s)/sqrt(s)
-    integration_noise_density_mps_rthz: 1.0e-4 # (m/s)/sqrt(Hz), velocity noise integrated into position
-    gravity_mps2: 9.81
-    max_gap_s: 0.5                    # longer IMU gaps are logged (and bridged)
-  prior:                              # first state, beyond InitialState's x, y, yaw covariance and velocity sigma
-    z_sigma_m: 1.0
-    roll_pitch_sigma_rad: 0.05
-    accel_bias_sigma_mps2: 0.1
-    gyro_bias_sigma_radps: 5.0e-3
-  measurement:
-    robust: none                      # none | huber | cauchy
-    robust_k: 1.345                   # kernel threshold, sigmas
-    loose_sigma: 1000.0               # roll, pitch (rad) and z (m) of the registration factor
-    cov_scale: 1.0
-  constraints:
-    z_sigma_m: 5.0                    # weak height prior around the initial height (0: off)
-    roll_pitch_sigma_rad: 0.1         # weak attitude prior, body z near world up (0: off)
-    nonholonomic: true                # no sideways / vertical body velocity
-    lateral_sigma_mps: 0.1
-    vertical_sigma_mps: 0.1
+# The graph (IMU noise, priors, measurement factor, constraints) is configs/estimators/graph.yaml, shared with
+# batch.yaml; a `graph:` section here would override it for isam2 only.
 isam2:
   lag_s: 5.0                          # fixed-lag window; 0 keeps every state (unbounded cost)
   relinearize_threshold: 0.01
@@ -35,3 +10,7 @@ isam2:
   causal_covariance: true
   smoothed_covariance: false
   fallback_cov_inflation: 4.0
+  gate: true                          # leave out measurements beyond the chi-square gate of the prediction
+  gate_probability: 0.9999
+  reset_after_s: 5.0                  # nothing accepted for 5 s: accept measurements until they
+  recovered_after_s: 1.0              # have passed the gate for 1 s

@@ -261,6 +261,7 @@ class EkfEstimator(Estimator):
         self._states: list[StateEstimate] = []
         self._t_accepted = float(t0_s)  # time of the last accepted measurement (or of the initial state)
         self.stats = {"imu_samples": 0, "updates": 0, "rejected": 0, "resets": 0, "gaps": 0}
+        self.rejected_t_s: list[float] = []  # measurements the gate rejected
         self.nis: list[float] = []
         self._initialized = True
 
@@ -380,6 +381,8 @@ class EkfEstimator(Estimator):
         self.nis.append(d2)
         if self.cfg.gate and d2 > self._gate[d]:
             self.stats["rejected"] += 1
+            self.rejected_t_s.append(m.t_s)
+            log.debug("%s: measurement at t=%.3f s rejected (Mahalanobis^2 %.1f)", self.name, m.t_s, d2)
             if 0 < self.cfg.reset_after_s < m.t_s - self._t_accepted:
                 self._reset_to(m)
             return
