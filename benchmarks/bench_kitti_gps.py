@@ -13,7 +13,10 @@ truth, so the floor of the held-out error is the GPS noise. The same table from 
     geoloc convert gtsam-kitti --out runs/kitti --every-n 10
     geoloc compare runs/kitti --out runs/kitti/compare --profile gtsam_kitti
 
-    /work/venv/bin/python benchmarks/bench_kitti_gps.py [--out benchmarks/results/bench_kitti_gps.json]
+    python benchmarks/bench_kitti_gps.py [--every-n 10] [--out benchmarks/results/bench_kitti_gps.json]
+
+Exits 1 when a goal is missed: smoothed iSAM2 and batch held-out RMSE <= 0.70 m, online iSAM2 <= the EKF (on the
+held-out epochs, and on those after the first fix).
 """
 
 from __future__ import annotations
@@ -43,14 +46,17 @@ TARGET_RMSE_M = 0.70
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "bench_kitti_gps.json"))
+    parser.add_argument("--out", default=None, help="default benchmarks/results/bench_kitti_gps[_every<N>].json")
+    parser.add_argument("--every-n", type=int, default=EVERY_N, help=f"use every n-th GPS fix (default {EVERY_N})")
     parser.add_argument("--profile", default=PROFILE, help=f"profile name or YAML file (default {PROFILE})")
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="as geoloc compare's, on top of the profile")
     args = parser.parse_args(argv)
+    suffix = "" if args.every_n == EVERY_N else f"_every{args.every_n}"
+    args.out = args.out or str(Path(__file__).parent / "results" / f"bench_kitti_gps{suffix}.json")
 
     cfg = load_run_configs(ESTIMATORS, args.overrides, args.profile)
     # the drive as `geoloc convert gtsam-kitti --every-n 10` writes it (GTSAM's GPS sigma; the profile sets 0.1 m)
-    drive = gtsam_kitti_drive(every_n=EVERY_N)
+    drive = gtsam_kitti_drive(every_n=args.every_n)
     inputs, runs = run_configs(drive, cfg, progress=True)
     print(f"KITTI gtsam logs: {len(inputs.measurements)} GPS fixes used, {len(inputs.held_out_t_s)} held out\n")
     print("held-out epochs:")
@@ -61,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         runs,
         {
             "benchmark": "bench_kitti_gps",
-            "every_n": EVERY_N,
+            "every_n": args.every_n,
             "profile": cfg.profile,
             "overrides": args.overrides,
             "target_held_out_rmse_m": TARGET_RMSE_M,
@@ -79,11 +85,22 @@ def main(argv: list[str] | None = None) -> int:
     smoothed = {r.label: r.metrics_held_out.ape_rmse_m for r in runs if r.label in ("batch", "isam2_smoothed")}
     isam2 = result["estimators"]["isam2_online"]
     print(f"\niSAM2 per update: median {isam2['update_ms_median']:.3f} ms, p95 {isam2['update_ms_p95']:.3f} ms")
-    ok = min(smoothed.values()) <= TARGET_RMSE_M
-    print(f"smoothed held-out RMSE {smoothed} (target <= {TARGET_RMSE_M} m): {'PASS' if ok else 'FAIL'}")
-    result["pass"] = ok
+    ekf_after = result["estimators"]["ekf"]["held_out_after_first_fix"]["ape_rmse_m"]
+    online_after = result["estimators"]["isam2_online"]["held_out_after_first_fix"]["ape_rmse_m"]
+    checks = {
+        f"smoothed iSAM2 held-out RMSE <= {TARGET_RMSE_M} m": smoothed["isam2_smoothed"] <= TARGET_RMSE_M,
+        f"batch held-out RMSE <= {TARGET_RMSE_M} m": smoothed["batch"] <= TARGET_RMSE_M,
+        "online iSAM2 <= EKF (held-out)": isam2["held_out"]["ape_rmse_m"]
+        <= result["estimators"]["ekf"]["held_out"]["ape_rmse_m"],
+        "online iSAM2 <= EKF (held-out after the first fix)": online_after <= ekf_after,
+    }
+    print(f"smoothed held-out RMSE {smoothed}")
+    for k, v in checks.items():
+        print(f"{k}: {'PASS' if v else 'FAIL'}")
+    result["checks"] = checks
+    result["pass"] = all(checks.values())
     write_text_atomic(args.out, json.dumps(result, indent=2) + "\n")
-    return 0
+    return 0 if result["pass"] else 1
 
 
 if __name__ == "__main__":

@@ -3,11 +3,14 @@ with gross outliers.
 
 Drive: ``random_drive_motion`` (seed 1, 300 s), IMU at 100 Hz with the simulator's default (KITTI-grade) noise,
 (x, y, yaw) measurements at 10 Hz with sigma 0.5 m and 0.5 deg (honest covariances). Targets: batch APE < online
-iSAM2 APE <= EKF APE; with 20% gross outliers (5 to 50 m off, same claimed covariance) the robust (Cauchy)
-smoother's APE within 1.5 times its outlier-free APE. The non-robust smoother and the EKF (with its Mahalanobis
-gate) are reported on the outliers too.
+iSAM2 APE <= EKF APE (without the kernel); with 20% gross outliers (5 to 50 m off, same claimed covariance) the
+robust smoother's (the shipped Cauchy kernel) APE within 1.5 times its outlier-free APE. The non-robust
+smoother and the EKF (with its Mahalanobis gate) are reported on the outliers too.
 
-    /work/venv/bin/python benchmarks/bench_sim_registration.py [--out ...] [--duration-s 300]
+    python benchmarks/bench_sim_registration.py [--out ...] [--duration-s 300]
+
+Exits 1 when a goal is missed. The matrix of faults and IMU noise with the default configuration is
+benchmarks/bench_robustness.py.
 """
 
 from __future__ import annotations
@@ -40,7 +43,8 @@ RATE_HZ = 10.0
 SIGMA_XY_M = 0.5
 SIGMA_YAW_DEG = 0.5
 OUTLIER_FRACTION = 0.2
-ROBUST = ["graph.measurement.robust=cauchy", "graph.measurement.robust_k=2.0"]
+ROBUST: list[str] = []  # the shipped graph's kernel (Cauchy, k = 3)
+NOT_ROBUST = ["graph.measurement.robust=none"]
 
 
 def imu_overrides(noise: ImuNoiseConfig) -> list[str]:
@@ -75,7 +79,7 @@ def sim_drive(seed: int, duration_s: float, outlier_fraction: float) -> Drive:
 def run_case(drive: Drive, robust: bool, names=("ekf", "isam2", "batch")) -> list:
     start = load_config(StartConfig, None, ["sigma_xy_m=0.5", "sigma_yaw_deg=0.5", "velocity_sigma_mps=0.1"])
     inputs = prepare_inputs(drive, start)
-    extra = imu_overrides(ImuNoiseConfig()) + (ROBUST if robust else [])
+    extra = imu_overrides(ImuNoiseConfig()) + (ROBUST if robust else NOT_ROBUST)
     runs = []
     for name in names:
         cfg = load_estimator_config(name, None, extra if name in ("isam2", "batch") else [])
@@ -132,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     result["checks"] = checks
     write_text_atomic(args.out, json.dumps(result, indent=2) + "\n")
-    return 0
+    return 0 if all(checks.values()) else 1
 
 
 if __name__ == "__main__":

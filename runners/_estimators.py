@@ -459,7 +459,9 @@ def _statistics(name: str, est: Estimator) -> dict:
             "downweighted_t_s": list(est.downweighted_t_s),  # type: ignore[attr-defined]
         }
     stats = getattr(est, "stats", None)
-    return {"stats": dict(stats)} if stats else {}
+    if not stats:
+        return {}
+    return {"stats": dict(stats), "rejected_t_s": list(getattr(est, "rejected_t_s", []))}
 
 
 def format_table(runs: Sequence[EstimatorRun], held_out: bool = False) -> str:

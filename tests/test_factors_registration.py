@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 from factors.config import MeasurementFactorConfig
+
+# the Gaussian factor itself (the shipped default wraps it in a Cauchy kernel: tested below and in test_robustness.py)
 from factors.noise import pose_information_xy_yaw, robustify, xy_yaw_cov_of_pose_cov
 from factors.registration import pose_measurement_factor
 from geoloc.geometry import make_T, rpy_to_R, wrap_angle_rad, xy_yaw_of_T
@@ -63,7 +65,7 @@ def chi2_of(factor, T: np.ndarray) -> float:
 def test_factor_equals_exact_error_when_yaw_matches(seed):
     # with the yaw on the measurement and no tilt the Pose3 log has no rotation-translation coupling: exact
     rng = np.random.default_rng(seed)
-    cfg = MeasurementFactorConfig()
+    cfg = MeasurementFactorConfig(robust="none")
     for _ in range(20):
         m = PoseMeasurement(0.0, rng.uniform(-500, 500, 2), rng.uniform(-np.pi, np.pi), random_cov(rng))
         T = pose_near(rng, m, 3.0, 0.0, dyaw_rad=0.0)
@@ -74,7 +76,7 @@ def test_factor_equals_exact_error_when_yaw_matches(seed):
 @pytest.mark.parametrize("seed", range(5))
 def test_factor_matches_custom_reference_near_measurement(seed):
     rng = np.random.default_rng(100 + seed)
-    cfg = MeasurementFactorConfig()
+    cfg = MeasurementFactorConfig(robust="none")
     for _ in range(20):
         m = PoseMeasurement(0.0, rng.uniform(-500, 500, 2), rng.uniform(-np.pi, np.pi), random_cov(rng))
         T = pose_near(rng, m, 3.0, np.deg2rad(1.0))
@@ -92,7 +94,7 @@ def test_factor_matches_custom_reference_near_measurement(seed):
 def test_factor_handles_yaw_wrap():
     m = PoseMeasurement(0.0, [1.0, 2.0], np.pi - 0.005, np.diag([0.25, 0.25, np.deg2rad(1.0) ** 2]))
     T = make_T(rpy_to_R(0.0, 0.0, -np.pi + 0.005), [1.0, 2.0, 0.0])
-    f = pose_measurement_factor(KEY, m, 0.0, MeasurementFactorConfig())
+    f = pose_measurement_factor(KEY, m, 0.0, MeasurementFactorConfig(robust="none"))
     assert chi2_of(f, T) == pytest.approx(exact_mahalanobis_sq(T, m), rel=1e-4)
     assert exact_mahalanobis_sq(T, m) == pytest.approx(0.01**2 / np.deg2rad(1.0) ** 2, rel=1e-9)
 
@@ -102,7 +104,7 @@ def test_factor_gradient_matches_exact_at_measurement():
     rng = np.random.default_rng(7)
     m = PoseMeasurement(0.0, [10.0, -4.0], 2.0, random_cov(rng))
     T = make_T(rpy_to_R(0.0, 0.0, 2.0), [10.0, -4.0, 0.0])
-    f = pose_measurement_factor(KEY, m, 0.0, MeasurementFactorConfig())
+    f = pose_measurement_factor(KEY, m, 0.0, MeasurementFactorConfig(robust="none"))
     values = gtsam.Values()
     values.insert(KEY, gtsam.Pose3(T))
     A = f.linearize(values).jacobian()[0]  # whitened, w.r.t. the body tangent [omega, v]
@@ -117,7 +119,7 @@ def test_factor_gradient_matches_exact_at_measurement():
 
 def test_position_only_factor_is_exact():
     rng = np.random.default_rng(3)
-    cfg = MeasurementFactorConfig()
+    cfg = MeasurementFactorConfig(robust="none")
     for _ in range(20):
         cov = random_cov(rng)[:2, :2]
         m = PoseMeasurement(0.0, rng.uniform(-100, 100, 2), None, cov)
@@ -132,7 +134,7 @@ def test_position_only_factor_is_exact():
 @pytest.mark.parametrize("kernel", ["huber", "cauchy"])
 def test_robust_kernels_downweight_outliers(kernel):
     m = PoseMeasurement(0.0, [0.0, 0.0], 0.0, np.diag([0.25, 0.25, np.deg2rad(0.5) ** 2]))
-    plain = pose_measurement_factor(KEY, m, 0.0, MeasurementFactorConfig())
+    plain = pose_measurement_factor(KEY, m, 0.0, MeasurementFactorConfig(robust="none"))
     robust = pose_measurement_factor(KEY, m, 0.0, MeasurementFactorConfig(robust=kernel, robust_k=1.345))
     near = make_T(np.eye(3), [0.1, 0.0, 0.0])
     far = make_T(np.eye(3), [30.0, 0.0, 0.0])
