@@ -419,6 +419,17 @@ def run_named(
     )
     runtime = time.perf_counter() - t
     extra = _statistics(name, est)
+    n_rejected = extra.get("rejected", extra.get("stats", {}).get("rejected", 0))
+    n_resets = extra.get("resets", extra.get("stats", {}).get("resets", 0))
+    if n_rejected or n_resets or extra.get("downweighted"):
+        log.info(
+            "%s: of %d measurements, %d rejected by the gate, %d down-weighted by the kernel, %d resets",
+            name,
+            len(inputs.measurements),
+            n_rejected,
+            extra.get("downweighted", 0),
+            n_resets,
+        )
     if name == "isam2":
         rows = [("isam2_online", causal), ("isam2_smoothed", final)]
     elif name == "batch":

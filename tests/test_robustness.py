@@ -173,3 +173,21 @@ def test_isam2_started_beyond_its_gate_recovers():
     assert 5.0 <= online.extra["resets_t_s"][0] - gt.t_s[0] <= 5.5
     m = evaluate_trajectory(online.trajectory, gt)
     assert np.all(m.ape_m[m.t_s > gt.t_s[0] + 10.0] < 1.0)
+
+
+def test_ekf_braking_to_a_stop_in_an_outage_does_not_reverse():
+    """Seed 13 stops at 141-150 s: during an outage from 126 s the integrated deceleration's error took the EKF's
+    speed to -0.8 m/s (16 m behind at the end); projected onto v >= 0 it stays near the stop."""
+    motion = random_drive_motion(seed=13, duration_s=300.0)  # the drive depends on its duration
+    imu = simulate_imu(motion, None, ImuNoiseConfig(), np.random.default_rng(14))
+    clean = simulate_pose_measurements(motion, 10.0, 0.5, math.radians(0.5), np.random.default_rng(15))
+    kept, _ = with_outage(clean, 126.0, 30.0)
+    t_gt = np.concatenate([[motion.t_s[0]], [m.t_s for m in clean]])
+    poses = motion.at(t_gt).poses()
+    drive = Drive(name="stop", imu=imu, ground_truth=PoseSeries(poses.t_s, poses.T_world_body), measurements=kept)
+    err = {}
+    for reverse in (False, True):
+        _, runs = run_configs(drive, load_run_configs(("ekf",), [f"ekf.allow_reverse={reverse}"]), progress=False)
+        m = runs[0].metrics
+        err[reverse] = m.ape_m[(m.t_s > 145.0) & (m.t_s < 156.0)].max()
+    assert err[False] < 0.5 * err[True]

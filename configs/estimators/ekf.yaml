@@ -16,3 +16,4 @@ reset_after_s: 5.0                       # a rejected measurement after 5 s with
 max_gap_s: 0.5                           # an IMU sample is held at most this long, then bridged
 gap_yaw_rate_density_radps_rthz: 0.2     # (rad/s)/sqrt(Hz), unknown yaw rate while bridging
 gap_accel_density_mps2_rthz: 1.0         # (m/s^2)/sqrt(Hz), unknown acceleration while bridging
+allow_reverse: false                     # speed projected onto v >= 0 (a stop without measurements stays a stop)

@@ -60,6 +60,10 @@ class EkfConfig:
             (docs/ekf.md, "Gaps").
         gap_yaw_rate_density_radps_rthz: yaw-rate input noise while bridging, (rad/s)/sqrt(Hz).
         gap_accel_density_mps2_rthz: acceleration input noise while bridging, (m/s^2)/sqrt(Hz).
+        allow_reverse: let the speed go below zero. Off (forward driving): once the speed is known to 1 m/s
+            (sigma), it is projected onto v >= 0 after each prediction, so that a car braking to a stop while no
+            measurement comes does not drift backwards on the integrated deceleration's error (measured: 16 m
+            over a 30 s outage with a stop). An unknown initial speed is left alone.
     """
 
     gyro_noise_density_radps_rthz: float = 1.0e-2
@@ -77,6 +81,7 @@ class EkfConfig:
     max_gap_s: float = 0.5
     gap_yaw_rate_density_radps_rthz: float = 0.2
     gap_accel_density_mps2_rthz: float = 1.0
+    allow_reverse: bool = False
 
 
 # ---------------------------------------------------------------- CTRA
@@ -366,7 +371,10 @@ class EkfEstimator(Estimator):
         Ft = F.transpose(0, 2, 1)
         for k in range(len(dt)):
             P = F[k] @ P @ Ft[k] + Q[k]
-        return states[-1].copy(), 0.5 * (P + P.T), n, n_gaps
+        x = states[-1].copy()
+        if not self.cfg.allow_reverse and x[3] < 0.0 and P[3, 3] < 1.0:
+            x[3] = 0.0  # state projection onto v >= 0 (covariance kept), once the speed is known to 1 m/s
+        return x, 0.5 * (P + P.T), n, n_gaps
 
     def _update(self, m: PoseMeasurement) -> None:
         d = 3 if m.has_yaw else 2
