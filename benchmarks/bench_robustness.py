@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
                     clean = cell
                 for label, res in cell.items():
                     ref = np.interp(res["t_s"], clean[label]["t_s"], clean[label]["ape_m"])
-                    nxt = [g.t_start_s for g in faults[1:]] + [np.inf]
+                    nxt = [g.t_start_s for g in faults[1:]] + [np.inf] if faults else []
                     rec = [
                         recovery_s(res["t_s"], res["ape_m"], ref, f.t_end_s, n)
                         for f, n in zip(faults, nxt, strict=True)
