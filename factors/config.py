@@ -170,7 +170,7 @@ class BatchConfig:
     """
 
     max_iterations: int = 100
-    relative_error_tol: float = 1e-7
+    relative_error_tol: float = 1e-5
     covariance: bool = True
     nonholonomic_passes: int = 1
     initialization: str = "gated_ekf"

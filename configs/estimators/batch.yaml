@@ -3,7 +3,7 @@
 # isam2.yaml; a `graph:` section here would override it for batch only.
 batch:
   max_iterations: 100
-  relative_error_tol: 1.0e-7
+  relative_error_tol: 1.0e-5          # relative cost change to stop at (1e-7: 3x the time on 10k poses, same result)
   covariance: true                    # marginal covariances of every pose
   nonholonomic_passes: 1              # refreeze the non-holonomic directions around the solution this often
   initialization: gated_ekf           # start LM from a gated EKF pass (outliers never become start values) | measurements
