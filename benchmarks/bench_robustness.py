@@ -103,11 +103,7 @@ def run_cell(drive: Drive, overrides: list[str]) -> dict:
             "runtime_s": r.runtime_s,
             "t_s": m.t_s,
             "ape_m": m.ape_m,
-            "measurements": {
-                k: v
-                for k, v in {**r.extra, **r.extra.get("stats", {})}.items()
-                if k in ("rejected", "downweighted", "resets")
-            },
+            "measurements": {k: r.extra[k] for k in ("rejected", "downweighted", "resets") if k in r.extra},
         }
     return out
 

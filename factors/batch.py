@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import gtsam
 import numpy as np
@@ -24,8 +24,9 @@ from factors.config import BatchEstimatorConfig
 from factors.graph import GraphBuilder, NavEstimate, X, insert_state, state_from_values
 from factors.imu import ImuBuffer
 from geoloc.estimation.ekf import EkfConfig, EkfEstimator
+from geoloc.estimation.gating import mahalanobis2
 from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
-from geoloc.geometry import rot_z, wrap_angle_rad, yaw_of_R
+from geoloc.geometry import with_xy_yaw
 from geoloc.types import ImuSamples, PoseMeasurement
 
 __all__ = ["BatchSmoother", "BatchResult", "Remeasure"]
@@ -96,9 +97,7 @@ class BatchSmoother(Estimator):
 
     def initialize(self, t0_s: float, initial: InitialState) -> None:
         self._builder = GraphBuilder(self.cfg.graph, self.T_body_imu)
-        plain = replace(self.cfg.graph, measurement=replace(self.cfg.graph.measurement, robust="none"))
-        self._plain_builder = GraphBuilder(plain, self.T_body_imu)
-        self._gnc_outliers = set()
+        self._gnc_outliers: set[int] = set()  # epochs whose measurement GNC rejected
         self._prior_graph, _, state = self._builder.initial(t0_s, initial)
         self._imu = ImuBuffer(self._builder.params, t0_s, self.cfg.graph.imu.max_gap_s)
         self._t_s = [float(t0_s)]
@@ -162,7 +161,7 @@ class BatchSmoother(Estimator):
         values = initial_values if initial_values is not None else self._initial_values()
         passes = 1 + (self.cfg.batch.nonholonomic_passes if self.cfg.graph.constraints.nonholonomic else 0)
         t_opt = 0.0
-        self._gnc_outliers: set[int] = set()
+        self._gnc_outliers = set()
         for p in range(passes):
             gnc = p == 0 and self.cfg.batch.optimizer == "gnc"
             graph, meas_idx = self._build_graph(values if p > 0 else None, plain=gnc)
@@ -238,13 +237,12 @@ class BatchSmoother(Estimator):
         """
         graph = gtsam.NonlinearFactorGraph()
         graph.push_back(self._prior_graph)
-        builder = self._plain_builder if plain else self._builder
         meas_idx: dict[int, int] = {}
         for k in range(1, len(self._t_s)):
             ref = state_from_values(linearisation, k, self._t_s[k]) if linearisation is not None else self._guess[k]
             m = self._measurements[k] if k not in self._gnc_outliers else None
             before = graph.size()
-            graph.push_back(builder.epoch(k, self._pims[k], m, ref))
+            graph.push_back(self._builder.epoch(k, self._pims[k], m, ref, robust=not plain))
             if m is not None:
                 meas_idx[before + 1] = k  # GraphBuilder.epoch: IMU factor, then the measurement factor
         return graph, meas_idx
@@ -295,11 +293,7 @@ class BatchSmoother(Estimator):
                 continue
             if mcfg.robust == "none":
                 continue
-            d = 3 if m.has_yaw else 2
-            y = np.asarray(m.z, np.float64) - s.xy_yaw[:d]
-            if d == 3:
-                y[2] = wrap_angle_rad(y[2])
-            if float(y @ np.linalg.solve(np.asarray(m.cov) * mcfg.cov_scale, y)) > mcfg.robust_k**2:
+            if mahalanobis2(m, s.xy_yaw, np.asarray(m.cov) * mcfg.cov_scale) > mcfg.robust_k**2:
                 out.append(m.t_s)
         if out:
             log.info("batch: %d of %d measurements rejected or down-weighted", len(out), self._n_measurements())
@@ -311,10 +305,7 @@ class BatchSmoother(Estimator):
 
 def _snap_to_state(predicted: NavEstimate, state: StateEstimate) -> NavEstimate:
     """The initial value at an epoch: the prediction moved to a planar state (x, y, yaw, horizontal velocity)."""
-    T = predicted.pose_world_body.matrix().copy()
-    x, y, yaw = state.xy_yaw
-    T[:2, 3] = (x, y)
-    T[:3, :3] = rot_z(float(yaw) - float(yaw_of_R(T[:3, :3]))) @ T[:3, :3]
+    T = with_xy_yaw(predicted.pose_world_body.matrix(), *state.xy_yaw)
     v = np.asarray(predicted.velocity_world_mps, np.float64).copy()
     v[:2] = state.velocity_world_mps[:2]
     return NavEstimate(predicted.t_s, gtsam.Pose3(T), v, predicted.bias)
@@ -324,9 +315,5 @@ def _snap(predicted: NavEstimate, measurement: PoseMeasurement | None) -> NavEst
     """The initial value at an epoch: the prediction, moved to the measured position (and yaw when measured)."""
     if measurement is None:
         return predicted
-    T = predicted.pose_world_body.matrix().copy()
-    T[:2, 3] = measurement.xy_m
-    if measurement.has_yaw:
-        dyaw = float(measurement.yaw_rad) - float(yaw_of_R(T[:3, :3]))
-        T[:3, :3] = rot_z(dyaw) @ T[:3, :3]
+    T = with_xy_yaw(predicted.pose_world_body.matrix(), *measurement.xy_m, measurement.yaw_rad)
     return NavEstimate(predicted.t_s, gtsam.Pose3(T), predicted.velocity_world_mps, predicted.bias)

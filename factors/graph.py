@@ -11,7 +11,7 @@ Factors:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -71,6 +71,7 @@ class GraphBuilder:
 
     def __init__(self, cfg: GraphConfig, T_body_imu: np.ndarray | None = None):
         self.cfg = cfg
+        self._plain_measurement = replace(cfg.measurement, robust="none")
         self.params = preintegration_params(cfg.imu, T_body_imu)
         self.z_ref_m = 0.0
 
@@ -105,18 +106,24 @@ class GraphBuilder:
         pim: gtsam.PreintegratedCombinedMeasurements,
         measurement: PoseMeasurement | None,
         predicted: NavEstimate,
+        robust: bool = True,
     ) -> gtsam.NonlinearFactorGraph:
-        """Factors of epoch k >= 1: IMU from k-1, measurement, constraints (linearised around ``predicted``)."""
+        """Factors of epoch k >= 1: IMU from k-1, measurement (index 1 when given), constraints (linearised
+        around ``predicted``); ``robust=False`` leaves the measurement factor without the config's kernel."""
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.CombinedImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k), pim))
         if measurement is not None:
-            graph.add(self.measurement_factor(k, measurement, predicted.pose_world_body.z()))
+            graph.add(self.measurement_factor(k, measurement, predicted.pose_world_body.z(), robust))
         for f in self.constraint_factors(k, predicted.pose_world_body.rotation().matrix()):
             graph.add(f)
         return graph
 
-    def measurement_factor(self, k: int, measurement: PoseMeasurement, z_m: float) -> gtsam.NoiseModelFactor:
-        return pose_measurement_factor(X(k), measurement, z_m, self.cfg.measurement)
+    def measurement_factor(
+        self, k: int, measurement: PoseMeasurement, z_m: float, robust: bool = True
+    ) -> gtsam.NoiseModelFactor:
+        """The measurement factor on ``X(k)``, with the config's kernel unless ``robust`` is False."""
+        mcfg = self.cfg.measurement if robust else self._plain_measurement
+        return pose_measurement_factor(X(k), measurement, z_m, mcfg)
 
     def constraint_factors(self, k: int, R_world_body: np.ndarray) -> list[gtsam.NonlinearFactor]:
         """Weak height and attitude priors and, when enabled, the non-holonomic prior at epoch k."""

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import logging
 from collections import deque
-from dataclasses import replace
 
 import gtsam
 import numpy as np
@@ -28,9 +27,9 @@ from factors.config import Isam2EstimatorConfig
 from factors.graph import B, GraphBuilder, NavEstimate, V, X, insert_state
 from factors.imu import ImuBuffer
 from factors.noise import diagonal_sigmas, pose_information_xy_yaw, xy_yaw_cov_of_pose_cov
-from geoloc.estimation.ekf import chi2_quantile
+from geoloc.estimation.gating import chi2_quantile, mahalanobis2
 from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
-from geoloc.geometry import rot_z, wrap_angle_rad, yaw_of_R
+from geoloc.geometry import with_xy_yaw, xy_yaw_of_T
 from geoloc.types import ImuSamples, PoseMeasurement
 
 __all__ = ["Isam2Estimator"]
@@ -63,8 +62,7 @@ class Isam2Estimator(Estimator):
 
     def initialize(self, t0_s: float, initial: InitialState) -> None:
         self._builder = GraphBuilder(self.cfg.graph, self.T_body_imu)
-        plain = replace(self.cfg.graph, measurement=replace(self.cfg.graph.measurement, robust="none"))
-        self._plain_builder = GraphBuilder(plain, self.T_body_imu)  # measurements behind the gate
+        self._gate_d2 = {d: chi2_quantile(self.cfg.isam2.gate_probability, d) for d in (2, 3)}
         self._recovering = False
         self._t_passing_since_s: float | None = None
         self._factorization = self.cfg.isam2.factorization
@@ -92,16 +90,13 @@ class Isam2Estimator(Estimator):
         the velocity uncertainty times the elapsed time to the last state's (cross terms neglected)."""
         pim = self._builder.new_pim(self._last.bias)
         self._imu.integrate_to(pim, t_s, consume=False)
-        return self._last.predict(pim, t_s).to_state(None, self._predicted_cov(pim, t_s))
-
-    def _predicted_cov(self, pim, t_s: float) -> np.ndarray:
-        """(x, y, yaw) covariance of the IMU prediction to ``t_s``, shape (3, 3): see :meth:`predict`."""
+        pred = self._last.predict(pim, t_s)
         dt = t_s - self._last.t_s
         R = self._last.pose_world_body.rotation().matrix()
         Q = np.asarray(pim.preintMeasCov())[:6, :6]  # [rot, pos] in the last body frame
         cov = self._last_cov_xy_yaw + xy_yaw_cov_of_pose_cov(Q, R)
         cov[:2, :2] += dt**2 * self._last_cov_vel[:2, :2]
-        return cov
+        return pred.to_state(None, cov)
 
     def step(self, t_s: float, measurement: PoseMeasurement | None = None) -> StateEstimate:
         t_s = float(t_s)
@@ -143,15 +138,11 @@ class Isam2Estimator(Estimator):
         c = self.cfg.isam2
         d = 3 if m.has_yaw else 2
         pred = self._estimate_at(k)
-        R = pred.pose_world_body.rotation().matrix()
+        T = pred.pose_world_body.matrix()
         cov_pose = np.asarray(self._smoother.marginalCovariance(X(k)))
-        P = xy_yaw_cov_of_pose_cov(cov_pose, R)[:d, :d]
-        y = np.asarray(m.z, np.float64) - pred.to_state(None, P).xy_yaw[:d]
-        if d == 3:
-            y[2] = wrap_angle_rad(y[2])
-        S = P + np.asarray(m.cov) * self.cfg.graph.measurement.cov_scale
-        d2 = float(y @ np.linalg.solve(S, y))
-        passed = d2 <= chi2_quantile(c.gate_probability, d)
+        P = xy_yaw_cov_of_pose_cov(cov_pose, T[:3, :3])[:d, :d]
+        d2 = mahalanobis2(m, xy_yaw_of_T(T), P + np.asarray(m.cov) * self.cfg.graph.measurement.cov_scale)
+        passed = d2 <= self._gate_d2[d]
         if not passed:
             self._t_passing_since_s = None
         elif self._t_passing_since_s is None:
@@ -177,18 +168,14 @@ class Isam2Estimator(Estimator):
                 return
         self._t_accepted_s = m.t_s
         graph = gtsam.NonlinearFactorGraph()
-        graph.add(self._plain_builder.measurement_factor(k, m, z_m))
+        graph.add(self._builder.measurement_factor(k, m, z_m, robust=False))
         try:
             self._update(graph, gtsam.Values(), {})
         except RuntimeError as e:  # re-seed at the predicted state k, then add the measurement again
             reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             log.warning("iSAM2 update at t=%.3f s failed (%s): re-seeding from the last good state", m.t_s, reason)
             self.fallbacks.append((m.t_s, reason))
-            for j in self._window:
-                if j not in self._frozen and j != k:
-                    self._frozen[j] = self._causal[j]
-            self._window.clear()
-            self._window.append(k)
+            self._restart_window(k)
             self._last, self._last_cov_pose = pred, cov_pose
             self._smoother = self._new_smoother("QR")
             seed, values = self._seed_factors()
@@ -202,20 +189,15 @@ class Isam2Estimator(Estimator):
         """Restarts the smoother at state ``k`` moved onto measurement ``m``: the IMU chain that led the estimate
         astray is cut, the pose prior is the measurement's covariance, velocity and bias keep their estimates
         with loose priors (the velocity at least 1 m/s sigma)."""
-        T = state.pose_world_body.matrix().copy()
-        T[:2, 3] = m.xy_m
-        cov = np.diag([1.0, 1.0, np.deg2rad(5.0) ** 2])  # yaw unknown to 5 deg when not measured
-        cov[:2, :2] = np.asarray(m.cov)[:2, :2]
+        T = with_xy_yaw(state.pose_world_body.matrix(), *m.xy_m, m.yaw_rad)
         if m.has_yaw:
-            T[:3, :3] = rot_z(float(m.yaw_rad) - float(yaw_of_R(T[:3, :3]))) @ T[:3, :3]
             cov = np.asarray(m.cov, np.float64)
+        else:
+            cov = np.diag([1.0, 1.0, np.deg2rad(5.0) ** 2])  # yaw unknown to 5 deg when not measured
+            cov[:2, :2] = np.asarray(m.cov)[:2, :2]
         pcfg = self.cfg.graph.prior
         info = pose_information_xy_yaw(cov, T[:3, :3], pcfg.roll_pitch_sigma_rad, pcfg.z_sigma_m)
-        for j in self._window:  # what the old smoother knew
-            if j not in self._frozen and j != k:
-                self._frozen[j] = self._causal[j]
-        self._window.clear()
-        self._window.append(k)
+        self._restart_window(k)
         self._last = NavEstimate(state.t_s, gtsam.Pose3(T), state.velocity_world_mps, state.bias)
         self._last_cov_pose = np.linalg.inv(info) / self.cfg.isam2.fallback_cov_inflation  # not inflated
         self._last_cov_vel = np.asarray(self._smoother.marginalCovariance(V(k))) + np.eye(3)
@@ -309,11 +291,7 @@ class Isam2Estimator(Estimator):
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         log.warning("iSAM2 update at t=%.3f s failed (%s): re-seeding from the last good state", t_s, reason)
         self.fallbacks.append((t_s, reason))
-        for j in self._window:  # keep what the old smoother knew
-            if j not in self._frozen and j != self._k:
-                self._frozen[j] = self._causal[j]
-        self._window.clear()
-        self._window.append(self._k)
+        self._restart_window(self._k)
         # same settings; then QR (kept for the rest of the drive: it tolerates worse conditioning); then QR
         # without the epoch's measurement
         for with_measurement, factorization in ((True, None), (True, "QR"), (False, "QR")):
@@ -330,6 +308,14 @@ class Isam2Estimator(Estimator):
             except RuntimeError as e2:
                 log.warning("iSAM2 re-seed at t=%.3f s failed (%s)", t_s, str(e2).strip().splitlines()[0])
         raise RuntimeError(f"iSAM2: epoch at t={t_s:.3f} s cannot be added even after re-seeding") from error
+
+    def _restart_window(self, k: int) -> None:
+        """Before a new smoother starts at state ``k``: the window's other states keep their causal estimates."""
+        for j in self._window:
+            if j not in self._frozen and j != k:
+                self._frozen[j] = self._causal[j]
+        self._window.clear()
+        self._window.append(k)
 
     def _seed_factors(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
         """Priors that restart the smoother at the last good state (epoch ``self._k``)."""

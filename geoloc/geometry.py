@@ -23,6 +23,7 @@ __all__ = [
     "se2_from_xy_yaw",
     "xy_yaw_of_T",
     "T_from_xy_yaw",
+    "with_xy_yaw",
     "unit_from_azimuth_elevation",
 ]
 
@@ -143,6 +144,16 @@ def T_from_xy_yaw(x_m, y_m, yaw_rad, z_m=0.0) -> np.ndarray:
 def xy_yaw_of_T(T_world_body: np.ndarray) -> np.ndarray:
     """The planar pose (x_m, y_m, yaw_rad) of SE(3) transforms, shape (..., 3)."""
     return np.stack([T_world_body[..., 0, 3], T_world_body[..., 1, 3], yaw_of_R(T_world_body[..., :3, :3])], axis=-1)
+
+
+def with_xy_yaw(T_world_body: np.ndarray, x_m: float, y_m: float, yaw_rad: float | None = None) -> np.ndarray:
+    """A copy of ``T_world_body`` (shape (4, 4)) moved to world (x_m, y_m) and, when given, turned about world z
+    to ``yaw_rad``; height, roll and pitch are kept."""
+    T = np.array(T_world_body, np.float64)
+    T[:2, 3] = (x_m, y_m)
+    if yaw_rad is not None:
+        T[:3, :3] = rot_z(float(yaw_rad) - float(yaw_of_R(T[:3, :3]))) @ T[:3, :3]
+    return T
 
 
 def unit_from_azimuth_elevation(azimuth_rad, elevation_rad) -> np.ndarray:

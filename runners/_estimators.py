@@ -419,15 +419,14 @@ def run_named(
     )
     runtime = time.perf_counter() - t
     extra = _statistics(name, est)
-    n_rejected = extra.get("rejected", extra.get("stats", {}).get("rejected", 0))
-    n_resets = extra.get("resets", extra.get("stats", {}).get("resets", 0))
-    if n_rejected or n_resets or extra.get("downweighted"):
+    n_rejected, n_resets, n_down = (extra.get(k, 0) for k in ("rejected", "resets", "downweighted"))
+    if n_rejected or n_resets or n_down:
         log.info(
             "%s: of %d measurements, %d rejected by the gate, %d down-weighted by the kernel, %d resets",
             name,
             len(inputs.measurements),
             n_rejected,
-            extra.get("downweighted", 0),
+            n_down,
             n_resets,
         )
     if name == "isam2":
@@ -472,7 +471,12 @@ def _statistics(name: str, est: Estimator) -> dict:
     stats = getattr(est, "stats", None)
     if not stats:
         return {}
-    return {"stats": dict(stats), "rejected_t_s": list(getattr(est, "rejected_t_s", []))}
+    return {
+        "stats": dict(stats),
+        "rejected": stats["rejected"],  # the same keys as iSAM2's
+        "resets": stats["resets"],
+        "rejected_t_s": list(getattr(est, "rejected_t_s", [])),
+    }
 
 
 def format_table(runs: Sequence[EstimatorRun], held_out: bool = False) -> str:

@@ -58,11 +58,6 @@ def _run(variant: str, names=("ekf", "isam2", "batch"), overrides=()):
     return {r.label: r for r in runs}
 
 
-def _errors_after(run, t_s: float) -> np.ndarray:
-    m = run.metrics
-    return m.ape_m[m.t_s > t_s]
-
-
 # ------------------------------------------------------------------ the injectors
 
 

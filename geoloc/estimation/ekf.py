@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from geoloc.estimation.gating import chi2_quantile, innovation
 from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
 from geoloc.geometry import T_from_xy_yaw, wrap_angle_rad, yaw_of_R
 from geoloc.types import ImuSamples, PoseMeasurement
@@ -172,39 +173,6 @@ def ctra_step(
     G[:, 0, 0], G[:, 1, 0], G[:, 2, 0] = dpx_dw, dpy_dw, T
     G[:, 0, 1], G[:, 1, 1], G[:, 3, 1] = dpx_da, dpy_da, T
     return states, F, G
-
-
-def _chi2_cdf(x: float, dof: int) -> float:
-    """Regularised lower incomplete gamma P(dof/2, x/2) by its power series."""
-    if x <= 0:
-        return 0.0
-    s, z = dof / 2.0, x / 2.0
-    term = 1.0 / s
-    total = term
-    n = 0
-    while term > 1e-16 * total and n < 10000:
-        n += 1
-        term *= z / (s + n)
-        total += term
-    return math.exp(s * math.log(z) - z - math.lgamma(s)) * total
-
-
-def chi2_quantile(probability: float, dof: int) -> float:
-    """The chi-square quantile (inverse CDF) by bisection, for gates."""
-    if not 0.0 < probability < 1.0:
-        raise ValueError(f"chi2_quantile: probability {probability} not in (0, 1)")
-    lo, hi = 0.0, 1.0
-    while _chi2_cdf(hi, dof) < probability:
-        hi *= 2.0
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if _chi2_cdf(mid, dof) < probability:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo < 1e-10 * hi:
-            break
-    return 0.5 * (lo + hi)
 
 
 # ---------------------------------------------------------------- the filter
@@ -378,10 +346,7 @@ class EkfEstimator(Estimator):
 
     def _update(self, m: PoseMeasurement) -> None:
         d = 3 if m.has_yaw else 2
-        z = m.z
-        y = z - self._x[:d]
-        if d == 3:
-            y[2] = wrap_angle_rad(y[2])
+        y = innovation(m, self._x[:3])
         P = self._P
         S = P[:d, :d] + m.cov
         S_inv = np.linalg.inv(S)
