@@ -8,6 +8,7 @@ docs/CONVENTIONS.md, "Units and names").
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 __all__ = [
     "ImuPreintegrationConfig",
@@ -39,6 +40,16 @@ class ImuPreintegrationConfig:
         max_gap_s: a gap between IMU samples longer than this is logged (and bridged by holding the last sample).
     """
 
+    RANGES: ClassVar[dict[str, str]] = {
+        "accel_noise_density_mps2_rthz": ">0",
+        "gyro_noise_density_radps_rthz": ">0",
+        "accel_bias_rw_mps2_rts": ">0",
+        "gyro_bias_rw_radps_rts": ">0",
+        "integration_noise_density_mps_rthz": ">0",
+        "gravity_mps2": ">0",
+        "max_gap_s": ">=0",
+    }
+
     accel_noise_density_mps2_rthz: float = 0.01
     gyro_noise_density_radps_rthz: float = 0.000175
     accel_bias_rw_mps2_rts: float = 1.0e-3
@@ -59,6 +70,13 @@ class InitialPriorConfig:
         gyro_bias_sigma_radps: sigma of the initial gyroscope bias (around 0).
     """
 
+    RANGES: ClassVar[dict[str, str]] = {
+        "z_sigma_m": ">0",
+        "roll_pitch_sigma_rad": ">0",
+        "accel_bias_sigma_mps2": ">0",
+        "gyro_bias_sigma_radps": ">0",
+    }
+
     z_sigma_m: float = 1.0
     roll_pitch_sigma_rad: float = 0.05
     accel_bias_sigma_mps2: float = 0.1
@@ -75,6 +93,12 @@ class MeasurementFactorConfig:
         loose_sigma: sigma of the unmeasured directions (roll, pitch in rad; z in m) in the factor's tangent space.
         cov_scale: every measurement covariance is multiplied by this (a tuning knob for miscalibrated sources).
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "robust_k": ">0",
+        "loose_sigma": ">0",
+        "cov_scale": ">0",
+    }
 
     robust: str = "cauchy"
     robust_k: float = 3.0
@@ -93,6 +117,13 @@ class ConstraintConfig:
         lateral_sigma_mps: sigma of the sideways body velocity.
         vertical_sigma_mps: sigma of the vertical body velocity.
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "z_sigma_m": ">=0",
+        "roll_pitch_sigma_rad": ">=0",
+        "lateral_sigma_mps": ">0",
+        "vertical_sigma_mps": ">0",
+    }
 
     z_sigma_m: float = 5.0
     roll_pitch_sigma_rad: float = 0.1
@@ -139,6 +170,17 @@ class Isam2Config:
         recovered_after_s: see ``reset_after_s``.
     """
 
+    RANGES: ClassVar[dict[str, str]] = {
+        "lag_s": ">=0",
+        "relinearize_threshold": ">=0",
+        "relinearize_skip": ">=1",
+        "extra_updates": ">=0",
+        "fallback_cov_inflation": ">0",
+        "gate_probability": "(0, 1)",
+        "reset_after_s": ">=0",
+        "recovered_after_s": ">=0",
+    }
+
     lag_s: float = 30.0
     relinearize_threshold: float = 0.01
     relinearize_skip: int = 1
@@ -168,6 +210,12 @@ class BatchConfig:
         optimizer: ``lm`` (Levenberg-Marquardt with the graph's kernel) or ``gnc`` (graduated non-convexity first,
             which needs no good start: docs/estimators.md, "Robustness").
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "max_iterations": ">=1",
+        "relative_error_tol": ">=0",
+        "nonholonomic_passes": ">=0",
+    }
 
     max_iterations: int = 100
     relative_error_tol: float = 1e-5

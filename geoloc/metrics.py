@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -54,6 +55,12 @@ class MetricsConfig:
         lost_duration_s: an estimate off for longer than this is lost (not tracked).
         max_gt_gap_s: ground truth is not interpolated across gaps longer than this.
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "lost_threshold_m": ">0",
+        "lost_duration_s": ">=0",
+        "max_gt_gap_s": ">=0",
+    }
 
     lost_threshold_m: float = 5.0
     lost_duration_s: float = 5.0

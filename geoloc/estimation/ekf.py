@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -66,6 +67,23 @@ class EkfConfig:
             measurement comes does not drift backwards on the integrated deceleration's error (measured: 16 m
             over a 30 s outage with a stop). An unknown initial speed is left alone.
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "gyro_noise_density_radps_rthz": ">0",
+        "accel_noise_density_mps2_rthz": ">0",
+        "gyro_bias_rw_radps_rts": ">=0",
+        "accel_bias_rw_mps2_rts": ">=0",
+        "position_rw_m_rts": ">=0",
+        "speed_rw_mps_rts": ">=0",
+        "yaw_rw_rad_rts": ">=0",
+        "gyro_bias_sigma_radps": ">=0",
+        "accel_bias_sigma_mps2": ">=0",
+        "gate_probability": "(0, 1)",
+        "reset_after_s": ">=0",
+        "max_gap_s": ">=0",
+        "gap_yaw_rate_density_radps_rthz": ">0",
+        "gap_accel_density_mps2_rthz": ">0",
+    }
 
     gyro_noise_density_radps_rthz: float = 1.0e-2
     accel_noise_density_mps2_rthz: float = 0.1
@@ -371,10 +389,14 @@ class EkfEstimator(Estimator):
     def _reset_to(self, m: PoseMeasurement) -> None:
         """Re-initialises position (and yaw) from a measurement; speed, biases and their covariance kept."""
         d = 3 if m.has_yaw else 2
+        n = sum(1 for t in self.rejected_t_s if t > self._t_accepted)
         log.warning(
-            "%s: no measurement accepted for %.1f s; re-initialising from the one at t=%.3f s",
+            "%s: no measurement accepted for %.1f s (%d rejected by the gate: the prediction drifted, e.g. in a "
+            "turn the motion model does not follow, or the measurements jumped); re-initialising from the one at "
+            "t=%.3f s",
             self.name,
             m.t_s - self._t_accepted,
+            n,
             m.t_s,
         )
         self._x[:d] = m.z

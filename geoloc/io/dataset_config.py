@@ -17,6 +17,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 from geoloc.config import ConfigError, load_config
 from geoloc.io.drive import LAYOUTS, open_drive
@@ -51,6 +52,11 @@ class DatasetConfig:
         gps_every_n: gtsam_kitti only: keep every N-th GPS epoch as a measurement (None: 1).
         gps_sigma_m: gtsam_kitti only: GPS sigma per axis, metres (None: GTSAM's example's, sqrt(0.07) m).
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "gps_every_n": ">=1",
+        "gps_sigma_m": ">0",
+    }
 
     path: str = ""
     format: str = "auto"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -35,6 +36,23 @@ class ModelConfig:
         cov_temperature: temperature of the softmax over scores that gives a registration's (uncalibrated)
             covariance.
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "feature_dim": ">=1",
+        "widths": ">=1",
+        "mpp": ">0",
+        "aerial_size_px": ">=1",
+        "grid_size_px": ">=1",
+        "search_radius_m": ">0",
+        "n_rotations": ">=1",
+        "max_rotation_deg": ">=0",
+        "rotation_power": ">0",
+        "alpha": "[0, 1]",
+        "ground_pixels": ">=1",
+        "voxel_m": ">=0",
+        "max_points": ">=1",
+        "cov_temperature": ">0",
+    }
 
     backbone: str = "small"
     backbone_weights: str | None = None

@@ -24,6 +24,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -81,6 +82,14 @@ class AerialConfig:
         supersample: sub-samples per pixel along each axis.
     """
 
+    RANGES: ClassVar[dict[str, str]] = {
+        "zoom": "[0, 30]",
+        "margin_m": ">=0",
+        "jpeg_quality": "[1, 100]",
+        "misregistration_m": ">=0",
+        "supersample": ">=1",
+    }
+
     enabled: bool = True
     zoom: int = 19
     margin_m: float = 100.0
@@ -107,6 +116,12 @@ class SimulationConfig:
         town_overrides: ``key=value`` overrides of the style's TownConfig (e.g. ``size_m=600``).
         rig, sensors, route, speed, imu, aerial: the parts' configs.
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "duration_s": "[1, 3600]",
+        "frame_rate_hz": "[0.5, 100]",
+        "render_every": ">=1",
+    }
 
     seed: int = 0
     style: str = "suburban"

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -67,6 +68,16 @@ class ImuNoiseConfig:
         accel_bias_sigma_mps2: turn-on accelerometer bias sigma per axis, m/s^2.
         gyro_bias_sigma_radps: turn-on gyroscope bias sigma per axis, rad/s.
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "rate_hz": ">0",
+        "accel_noise_density_mps2_rthz": ">=0",
+        "gyro_noise_density_radps_rthz": ">=0",
+        "accel_bias_rw_mps2_rts": ">=0",
+        "gyro_bias_rw_radps_rts": ">=0",
+        "accel_bias_sigma_mps2": ">=0",
+        "gyro_bias_sigma_radps": ">=0",
+    }
 
     rate_hz: float = 100.0
     accel_noise_density_mps2_rthz: float = 0.01

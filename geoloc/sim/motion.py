@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -212,6 +213,23 @@ class SpeedProfileConfig:
         pitch_per_accel_rad_per_mps2: suspension pitch per longitudinal acceleration (``pitch = -k a_long``).
         roll_per_accel_rad_per_mps2: suspension roll per lateral acceleration (``roll = k a_lat``).
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "max_speed_mps": ">0",
+        "cruise_speed_mps": ">0",
+        "speed_variation": ">=0",
+        "speed_variation_length_m": ">0",
+        "max_lateral_accel_mps2": ">0",
+        "max_accel_mps2": ">0",
+        "max_decel_mps2": ">0",
+        "stop_spacing_m": ">=0",
+        "stop_min_s": ">=0",
+        "stop_max_s": ">=0",
+        "initial_rest_s": ">=0",
+        "final_rest_s": ">=0",
+        "accel_smoothing_s": ">=0",
+        "path_smoothing_m": ">=0",
+    }
 
     max_speed_mps: float = 15.0
     cruise_speed_mps: float = 12.0

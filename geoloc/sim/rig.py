@@ -10,6 +10,7 @@ resolution.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -44,6 +45,15 @@ class RigConfig:
         ring_cameras: number of cameras of the ``ring`` rig.
         ring_hfov_deg: horizontal field of view of each ``ring`` camera.
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "perspective_width_px": ">=8",
+        "perspective_height_px": ">=8",
+        "fisheye_size_px": ">=8",
+        "stereo_baseline_m": ">=0",
+        "ring_cameras": ">=1",
+        "ring_hfov_deg": "(1, 179)",
+    }
 
     kind: str = "kitti360"
     perspective_width_px: int = 704

@@ -11,6 +11,7 @@ drives it with speeds, stops and turns. Some intersections become stops (``stops
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -33,6 +34,17 @@ class RouteConfig:
         uturn_radius_m: turning radius of a U-turn at a dead end (a turning bulb of three arcs).
         dead_end_penalty: divides the weight of a road that leads into a dead end.
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "straight_bias": ">=0",
+        "revisit_penalty": ">=0",
+        "intersection_stop_prob": "[0, 1]",
+        "stop_before_m": ">=0",
+        "lane": ">=0",
+        "turn_clearance_m": ">=0",
+        "uturn_radius_m": ">0",
+        "dead_end_penalty": ">0",
+    }
 
     straight_bias: float = 1.5
     revisit_penalty: float = 3.0

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import ClassVar, Protocol
 
 import numpy as np
 from numba import njit, prange
@@ -63,6 +63,20 @@ class LidarConfig:
         sweep_period_s: one revolution; the column facing forward fires at the frame timestamp.
     """
 
+    RANGES: ClassVar[dict[str, str]] = {
+        "n_beams": ">=1",
+        "elevation_max_deg": "[-90, 90]",
+        "elevation_min_deg": "[-90, 90]",
+        "n_azimuth": ">=1",
+        "max_range_m": ">0",
+        "min_range_m": ">=0",
+        "range_sigma_m": ">=0",
+        "dropout_prob": "[0, 1]",
+        "far_dropout_prob": "[0, 1]",
+        "intensity_sigma": ">=0",
+        "sweep_period_s": ">0",
+    }
+
     n_beams: int = 64
     elevation_max_deg: float = 2.0
     elevation_min_deg: float = -24.8
@@ -96,6 +110,21 @@ class CameraConfig:
         noise_sigma: sensor noise in [0, 1] units, before quantisation.
         gamma: display gamma.
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "sun_elevation_deg": "[-90, 90]",
+        "sun_rgb": ">=0",
+        "ambient_rgb": ">=0",
+        "sky_horizon_rgb": ">=0",
+        "sky_zenith_rgb": ">=0",
+        "haze_distance_m": ">0",
+        "max_range_m": ">0",
+        "white_balance_sigma": ">=0",
+        "exposure_sigma": ">=0",
+        "exposure_frame_sigma": ">=0",
+        "noise_sigma": ">=0",
+        "gamma": ">0",
+    }
 
     sun_azimuth_deg: float = 135.0
     sun_elevation_deg: float = 40.0

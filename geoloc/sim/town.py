@@ -21,6 +21,7 @@ import math
 import zlib
 from dataclasses import asdict, dataclass, field
 from enum import IntEnum
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -60,6 +61,53 @@ class TownConfig:
 
     Distances in metres, probabilities in [0, 1], densities per hectare.
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "size_m": ">=100",
+        "anchor_lat_deg": "(-85.05, 85.05)",
+        "anchor_lon_deg": "[-180, 180]",
+        "block_spacing_m": ">=40",
+        "node_jitter_frac": ">=0",
+        "edge_drop_frac": "[0, 1]",
+        "curve_sigma_frac": ">=0",
+        "arterial_every": ">=0",
+        "lane_width_m": ">0",
+        "arterial_lanes": ">=1",
+        "local_lanes": ">=1",
+        "parking_lane_prob": "[0, 1]",
+        "parking_lane_width_m": ">0",
+        "sidewalk_width_m": ">=0",
+        "curb_width_m": ">=0",
+        "centre_line_solid_prob": "[0, 1]",
+        "crosswalk_prob": "[0, 1]",
+        "building_fill_prob": "[0, 1]",
+        "building_frontage_min_m": ">0",
+        "building_frontage_max_m": ">0",
+        "building_depth_min_m": ">0",
+        "building_depth_max_m": ">0",
+        "building_gap_min_m": ">=0",
+        "building_gap_max_m": ">=0",
+        "building_setback_min_m": ">=0",
+        "building_setback_max_m": ">=0",
+        "building_height_min_m": "[3, 40]",
+        "building_height_max_m": "[3, 40]",
+        "gabled_prob": "[0, 1]",
+        "floor_height_m": ">0",
+        "second_row_prob": "[0, 1]",
+        "parking_lot_prob": "[0, 1]",
+        "street_light_spacing_m": ">=0",
+        "street_tree_spacing_m": ">=0",
+        "street_tree_prob": "[0, 1]",
+        "garden_tree_prob": "[0, 1]",
+        "park_tree_density_per_ha": ">=0",
+        "hedge_prob": "[0, 1]",
+        "driveway_prob": "[0, 1]",
+        "field_fraction": "[0, 1]",
+        "field_size_min_m": ">0",
+        "field_size_max_m": ">0",
+        "parked_occupancy": "[0, 1]",
+        "moving_vehicles_per_km2": ">=0",
+    }
 
     style: str = "suburban"
     size_m: float = 1000.0

@@ -24,6 +24,7 @@ import math
 import zlib
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -215,6 +216,12 @@ class WorldConfig:
         grid_cell_m: cell size of the object grid.
         margin_m: ground raster and grid extend this far beyond the town's bounds.
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "ground_res_m": ">0",
+        "grid_cell_m": ">0",
+        "margin_m": ">=0",
+    }
 
     ground_res_m: float = 0.1
     grid_cell_m: float = 4.0

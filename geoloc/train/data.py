@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 from geoloc.config import to_yaml
 from geoloc.sim.drive import load_simulation_config, simulate_drive
@@ -39,6 +40,10 @@ class TrainDataConfig:
             KITTI raw, simulated) with ground truth and an ``aerial/`` tile folder inside.
         val_drives: more validation drives, the same.
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "duration_s": ">0",
+    }
 
     train: list[TownSpec] = field(default_factory=list)
     val: list[TownSpec] = field(default_factory=list)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -40,6 +41,11 @@ class AugmentConfig:
         flip: random mirror of aerial image and lidar together.
         colour_jitter: strength of brightness, contrast, saturation and per-channel gain jitter (0: none).
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "shift_frac": "[0, 1]",
+        "colour_jitter": ">=0",
+    }
 
     shift_frac: float = 0.4
     rotate: bool = True
