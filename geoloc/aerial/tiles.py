@@ -30,7 +30,8 @@ from geoloc.aerial.crop import AerialCrop, box_reduce
 from geoloc.aerial.crop import crop as _crop
 from geoloc.aerial.crop import crop_local as _crop_local
 from geoloc.geo import LocalFrame, global_px_to_latlon, latlon_to_tile, meters_per_pixel
-from geoloc.io.atomic import write_bytes_atomic, write_text_atomic
+from geoloc.io.atomic import write_bytes_atomic, write_json_atomic
+from geoloc.io.text import read_text
 
 __all__ = [
     "LAYOUT_FILENAME",
@@ -194,7 +195,7 @@ def read_layout(directory: str | Path) -> TileLayout:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: tile layout file not found (is {directory} a geoloc tile folder?)")
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(read_text(path, "tile layout"))
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: line {e.lineno}: invalid JSON: {e.msg}") from None
     return _layout_from_json(data, path)
@@ -203,7 +204,7 @@ def read_layout(directory: str | Path) -> TileLayout:
 def write_layout(directory: str | Path, layout: TileLayout) -> Path:
     """Writes ``directory/layout.json`` atomically; returns its path."""
     path = Path(directory) / LAYOUT_FILENAME
-    write_text_atomic(path, json.dumps(layout.to_json_dict(), indent=2) + "\n")
+    write_json_atomic(path, layout.to_json_dict())
     return path
 
 

@@ -28,7 +28,8 @@ import numpy as np
 
 from geoloc.geo import GeoAnchor
 from geoloc.geometry import T_from_xy_yaw, xy_yaw_of_T
-from geoloc.io.atomic import write_text_atomic
+from geoloc.io.atomic import write_json_atomic, write_text_atomic
+from geoloc.io.text import read_lines, read_text
 from geoloc.types import Drive, ImuSamples, PoseMeasurement, PoseSeries
 
 __all__ = [
@@ -124,7 +125,7 @@ def read_numeric_table(
     """Reads a text table of numbers with a header line, checking every field.
 
     Lines that are blank or start with ``#`` are skipped; the first other line is the header. Fields are stripped
-    of surrounding spaces; there is no quoting. A UTF-8 byte-order mark is ignored.
+    of surrounding spaces; there is no quoting. The file is UTF-8; a byte-order mark is ignored.
 
     Args:
         path: the file.
@@ -139,8 +140,9 @@ def read_numeric_table(
 
     Raises:
         FileNotFoundError: the file does not exist.
-        ValueError: naming the file and line: no header, missing, unknown or repeated columns, a wrong number of
-            fields, an empty or unparseable number, NaN or infinity, a timestamp that repeats or goes backwards.
+        ValueError: naming the file and line: not UTF-8 (:class:`geoloc.io.text.TextEncodingError`), no header,
+            missing, unknown or repeated columns, a wrong number of fields, an empty or unparseable number, NaN or
+            infinity, a timestamp that repeats or goes backwards.
     """
     path = Path(path)
     if not path.is_file():
@@ -154,21 +156,20 @@ def read_numeric_table(
     line_numbers: list[int] = []
     empty_ok: set[int] = set()
     order: list[int] = []
-    with open(path, encoding="utf-8-sig") as f:
-        for line_no, line in enumerate(f, start=1):
-            text = line.strip()
-            if not text or text.startswith("#"):
-                continue
-            fields = split(text)
-            if header is None:
-                header = fields
-                order = _column_order(path, line_no, header, columns, any_order)
-                empty_ok = {i for i, name in enumerate(header) if name in allow_empty}
-                continue
-            if len(fields) != len(header):
-                raise ValueError(f"{path}, line {line_no}: {len(fields)} fields, expected {len(header)} ({text!r})")
-            rows.append([_parse_number(path, line_no, header[i], s, i in empty_ok) for i, s in enumerate(fields)])
-            line_numbers.append(line_no)
+    for line_no, line in enumerate(read_lines(path), start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        fields = split(text)
+        if header is None:
+            header = fields
+            order = _column_order(path, line_no, header, columns, any_order)
+            empty_ok = {i for i, name in enumerate(header) if name in allow_empty}
+            continue
+        if len(fields) != len(header):
+            raise ValueError(f"{path}, line {line_no}: {len(fields)} fields, expected {len(header)} ({text!r})")
+        rows.append([_parse_number(path, line_no, header[i], s, i in empty_ok) for i, s in enumerate(fields)])
+        line_numbers.append(line_no)
     if header is None:
         raise ValueError(f"{path}: empty file, expected a header line {','.join(columns)}")
 
@@ -359,7 +360,7 @@ def read_geo_json(path: str | os.PathLike) -> GeoAnchor:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
     try:
-        obj = json.loads(path.read_text(encoding="utf-8-sig"))
+        obj = json.loads(read_text(path, "geo anchor"))
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}, line {e.lineno}: not valid JSON ({e.msg})") from None
     if not isinstance(obj, dict):
@@ -382,7 +383,7 @@ def read_geo_json(path: str | os.PathLike) -> GeoAnchor:
 def write_geo_json(path: str | os.PathLike, anchor: GeoAnchor) -> None:
     """Writes ``geo.json`` atomically (full float64 precision)."""
     obj = {"lat_deg": anchor.lat_deg, "lon_deg": anchor.lon_deg, "alt_m": anchor.alt_m}
-    write_text_atomic(path, json.dumps(obj, indent=2) + "\n")
+    write_json_atomic(path, obj)
 
 
 # ---------------------------------------------------------------- the drive folder

@@ -54,6 +54,7 @@ from geoloc.io.kitti_common import (
     require_file,
 )
 from geoloc.io.oxts import anchor_from_oxts, imu_from_oxts, oxts_to_poses, read_oxts_dir
+from geoloc.io.text import read_text
 from geoloc.types import Camera, Drive, MeiIntrinsics, PinholeIntrinsics, PoseSeries, Rig
 
 __all__ = [
@@ -170,7 +171,7 @@ def read_mei_yaml(path: Path) -> MeiIntrinsics:
     require_file(path, "KITTI-360 fisheye calibration")
     values: dict[str, tuple[int, str]] = {}
     section = ""
-    for i, line in enumerate(path.read_text().splitlines()):
+    for i, line in enumerate(read_text(path, "KITTI-360 fisheye calibration").splitlines()):
         stripped = line.split("#", 1)[0].rstrip()
         if not stripped.strip() or stripped.startswith("%") or stripped.strip() == "---":
             continue

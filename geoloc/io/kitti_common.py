@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from geoloc.io.text import read_text
 from geoloc.types import Frame, LidarScan
 
 __all__ = [
@@ -129,7 +130,7 @@ def read_kitti_timestamps(path: Path) -> np.ndarray:
         KittiFormatError: a line that is not a timestamp, or a timestamp not after the previous one.
     """
     require_file(path, "KITTI timestamps")
-    lines = path.read_text().splitlines()
+    lines = read_text(path, "KITTI timestamps").splitlines()
     t = np.full(len(lines), np.nan)
     last_i = -1
     for i, line in enumerate(lines):
@@ -225,7 +226,7 @@ def read_kitti_calib(path: Path) -> KittiCalibFile:
     """Reads a KITTI ``key: values`` file; blank lines are skipped, a line without a colon is an error."""
     require_file(path, "KITTI calibration")
     entries: dict[str, tuple[int, str]] = {}
-    for i, line in enumerate(path.read_text().splitlines()):
+    for i, line in enumerate(read_text(path, "KITTI calibration").splitlines()):
         if not line.strip():
             continue
         key, sep, rest = line.partition(":")
@@ -245,7 +246,7 @@ def read_kitti_table(path: Path, n_cols: int, what: str) -> tuple[np.ndarray, np
     """
     require_file(path, what)
     rows, line_numbers = [], []
-    for i, line in enumerate(path.read_text().splitlines()):
+    for i, line in enumerate(read_text(path, what).splitlines()):
         tokens = line.split()
         if not tokens:
             continue

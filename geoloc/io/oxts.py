@@ -44,6 +44,7 @@ from geoloc.io.kitti_common import (
     require_dir,
     require_file,
 )
+from geoloc.io.text import read_text
 from geoloc.types import ImuSamples
 
 __all__ = [
@@ -138,7 +139,7 @@ def read_oxts_record(path: Path) -> OxtsRecord:
     """Reads one OXTS file (``oxts/data/<10 digits>.txt``: one line)."""
     path = Path(path)
     require_file(path, "OXTS record")
-    lines = [(i, line) for i, line in enumerate(path.read_text().splitlines()) if line.strip()]
+    lines = [(i, line) for i, line in enumerate(read_text(path, "OXTS record").splitlines()) if line.strip()]
     if len(lines) != 1:
         raise KittiFormatError(f"{path}: expected one OXTS line, got {len(lines)} non-empty lines")
     i, line = lines[0]

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from geoloc.io.atomic import write_text_atomic
+from geoloc.io.text import read_text
 from geoloc.types import PoseSeries
 
 __all__ = ["write_tum", "read_tum", "R_to_quat_xyzw", "quat_xyzw_to_R"]
@@ -98,7 +99,7 @@ def read_tum(path: str | os.PathLike) -> PoseSeries:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: TUM trajectory not found")
     t, rows = [], []
-    for n, line in enumerate(path.read_text().splitlines(), start=1):
+    for n, line in enumerate(read_text(path, "TUM trajectory").splitlines(), start=1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
