@@ -11,7 +11,6 @@ Usage: python benchmarks/bench_crop.py [--out benchmarks/results/bench_crop.json
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -23,7 +22,7 @@ import cv2
 import numpy as np
 
 from geoloc.aerial import TileSource, import_georeferenced_image
-from geoloc.io.atomic import write_text_atomic
+from geoloc.io.atomic import write_json_atomic
 from geoloc.io.images import read_image
 
 ORTHO = Path(__file__).resolve().parents[2] / "shared" / "data" / "orthophoto"
@@ -116,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
             "platform": platform.platform(),
         },
     }
-    write_text_atomic(args.out, json.dumps(report, indent=2) + "\n")
+    write_json_atomic(args.out, report)
 
     print(f"bench_crop ({source}; tiles zoom {layout.zoom}; {args.threads} threads)")
     print(f"{'case':<42} {'p50 ms':>8} {'p95 ms':>8} {'mean ms':>8} {'n':>5}")

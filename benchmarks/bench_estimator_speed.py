@@ -15,7 +15,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -29,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench_sim_registration import imu_overrides, sim_drive  # noqa: E402
 
 from geoloc.config import load_config  # noqa: E402
-from geoloc.io.atomic import write_text_atomic  # noqa: E402
+from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.sim.imu import ImuNoiseConfig  # noqa: E402
 from runners._estimators import StartConfig, build_estimator, load_estimator_config, prepare_inputs  # noqa: E402
 
@@ -131,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         f"marginals {b['covariance_s']:.2f} s"
     )
     print(f"EKF: {result['ekf']['updates_per_s']:.0f} updates/s")
-    write_text_atomic(args.out, json.dumps(result, indent=2) + "\n")
+    write_json_atomic(args.out, result)
     return 0
 
 

@@ -22,13 +22,12 @@ held-out epochs, and on those after the first fix).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from geoloc.io.atomic import write_text_atomic  # noqa: E402
+from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.io.gtsam_kitti import gtsam_kitti_drive  # noqa: E402
 from geoloc.metrics import evaluate_trajectory  # noqa: E402
 from runners._estimators import (  # noqa: E402
@@ -99,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{k}: {'PASS' if v else 'FAIL'}")
     result["checks"] = checks
     result["pass"] = all(checks.values())
-    write_text_atomic(args.out, json.dumps(result, indent=2) + "\n")
+    write_json_atomic(args.out, result)
     return 0 if result["pass"] else 1
 
 

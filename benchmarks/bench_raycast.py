@@ -13,7 +13,6 @@ Usage: python benchmarks/bench_raycast.py [--out benchmarks/results/bench_raycas
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
@@ -24,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from geoloc.geometry import rot_z
-from geoloc.io.atomic import write_text_atomic
+from geoloc.io.atomic import write_json_atomic
 from geoloc.sim.aerial_render import render_aerial_tiles
 from geoloc.sim.town import generate_town
 from geoloc.sim.world import World
@@ -185,7 +184,7 @@ def main() -> int:
         "meets_target": worst * 1e6 >= TARGET_RAYS_PER_S,
         "styles": results,
     }
-    write_text_atomic(args.out, json.dumps(out, indent=2) + "\n")
+    write_json_atomic(args.out, out)
     cols = ["style", "build s", "lidar", "camera", "shadow", "all", "per cpu", "s/frame", "tile s", "s/km2"]
     hdr = f"{cols[0]:9s} " + " ".join(f"{c:>8s}" for c in cols[1:])
     print(hdr + "   (Mrays/s; frame = lidar + 4 cameras + shadows)")

@@ -13,7 +13,6 @@ yaw within 1 deg >= 80 %, and recall@1m at least 25 points above both baselines.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -22,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from geoloc.io.atomic import write_text_atomic  # noqa: E402
+from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.model.registration import default_model_path, load_model  # noqa: E402
 from geoloc.train.cache import build_cache  # noqa: E402
 from geoloc.train.data import TownSpec, TrainDataConfig, generate_towns  # noqa: E402
@@ -120,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         "targets": TARGETS,
         "checks": checks,
     }
-    write_text_atomic(args.out, json.dumps(out, indent=2, default=str) + "\n")
+    write_json_atomic(args.out, out)
     return 0 if all(checks.values()) else 1
 
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import platform
 import resource
 import sys
@@ -30,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from geoloc.aerial import TileSource  # noqa: E402
 from geoloc.geo import LocalFrame  # noqa: E402
-from geoloc.io.atomic import write_text_atomic  # noqa: E402
+from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.io.drive import open_drive  # noqa: E402
 from geoloc.model.drive_registration import draw_prior, register_drive  # noqa: E402
 from geoloc.model.grid import splat_rotations  # noqa: E402
@@ -212,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         "training": train,
         "checks": checks,
     }
-    write_text_atomic(args.out, json.dumps(out, indent=2, default=str) + "\n")
+    write_json_atomic(args.out, out)
     return 0 if all(checks.values()) else 1
 
 

@@ -13,9 +13,12 @@ random walks 10 times that. Every estimator runs with the shipped configs (confi
 ``geoloc compare`` runs them; ``KEY=VALUE`` overrides (as compare's) are for experiments and are recorded.
 
 Goals, in every cell (mean APE over the seeds): robust batch within 1.5x its clean APE (same column); no estimator
-diverges (max APE under 5 m); online iSAM2 at most the EKF; smoothed iSAM2 and batch below the EKF; batch below
-online iSAM2. After every burst and the outage, each estimator is back to its error on the clean drive (at most
-1.5x it + 0.1 m at every epoch from then on) within 10 s of good measurements. Exits 1 when a goal is missed.
+diverges: its APE stays under 5 m wherever it has measurements, and inside an outage (where the error of dead
+reckoning grows with the IMU, not with the estimator) its error stays inside its own 99.99 % position ellipse at
+99 % of the epochs (it knows how lost it is, so the first measurement after the outage passes its gate); online
+iSAM2 at most the EKF; smoothed iSAM2 and batch below the EKF; batch below online iSAM2. After every burst and the
+outage, each estimator is back to its error on the clean drive (at most 1.5x it + 0.1 m at every epoch from then
+on, up to the next fault) within 10 s of good measurements. Exits 1 when a goal is missed.
 
     python benchmarks/bench_robustness.py [--seeds 11,12,13] [--duration-s 300] [--out ...] [KEY=VALUE ...]
 """
@@ -23,7 +26,6 @@ online iSAM2. After every burst and the outage, each estimator is back to its er
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -34,8 +36,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from geoloc.io.atomic import write_text_atomic  # noqa: E402
-from geoloc.sim.faults import with_bursts, with_outage, with_outliers  # noqa: E402
+from geoloc.estimation.gating import chi2_quantile  # noqa: E402
+from geoloc.estimation.interface import Trajectory  # noqa: E402
+from geoloc.io.atomic import write_json_atomic  # noqa: E402
+from geoloc.sim.faults import FaultInterval, with_bursts, with_outage, with_outliers  # noqa: E402
 from geoloc.sim.imu import ImuNoiseConfig, simulate_imu  # noqa: E402
 from geoloc.sim.measurements import simulate_pose_measurements  # noqa: E402
 from geoloc.sim.motion import random_drive_motion  # noqa: E402
@@ -51,6 +55,8 @@ SIGMA_XY_M = 0.5
 SIGMA_YAW_DEG = 0.5
 MAX_APE_M = 5.0
 RECOVERY_S = 10.0
+OUTAGE_PROBABILITY = 0.9999  # the ellipse an outage's error must stay in ...
+MAX_OUTSIDE = 0.01  # ... at all but this share of the outage's epochs (worst seed)
 
 
 def make_drives(seed: int, duration_s: float, bias_rw_factor: float) -> dict:
@@ -86,20 +92,41 @@ def recovery_s(
 ) -> float:
     """Seconds after ``t_end_s`` from which the error stays within 1.5x + 0.1 m of the same estimator's error at
     the same epoch of the clean drive (looked at over 20 s, or up to the next fault at ``t_next_s``)."""
-    win = (t_s > t_end_s) & (t_s <= min(t_end_s + 2 * RECOVERY_S, t_next_s))
+    win = (t_s > t_end_s) & (t_s <= t_end_s + 2 * RECOVERY_S) & (t_s < t_next_s)
     bad = np.flatnonzero(win & (err_m > 1.5 * clean_err_m + 0.1))
     return 0.0 if len(bad) == 0 else float(t_s[bad[-1]] - t_end_s)
 
 
-def run_cell(drive: Drive, overrides: list[str]) -> dict:
+def outage_consistency(traj: Trajectory, gt: PoseSeries, outages: list[FaultInterval]) -> float | None:
+    """Share of the trajectory's epochs inside ``outages`` whose position error lies outside the estimator's own
+    99.99 % ellipse (squared Mahalanobis distance of the xy error under its xy covariance, 2 dof); None without
+    outages."""
+    sel = np.zeros(len(traj.t_s), bool)
+    for f in outages:
+        sel |= (traj.t_s >= f.t_start_s) & (traj.t_s <= f.t_end_s)
+    if not sel.any():
+        return None
+    gt_xy = np.stack([np.interp(traj.t_s[sel], gt.t_s, gt.T_world_body[:, i, 3]) for i in (0, 1)], axis=1)
+    err = traj.T_world_body[sel, :2, 3] - gt_xy  # (N, 2) world frame
+    d2 = np.einsum("ni,nij,nj->n", err, np.linalg.inv(traj.cov_xy_yaw[sel, :2, :2]), err)
+    return float(np.mean(d2 > chi2_quantile(OUTAGE_PROBABILITY, 2)))
+
+
+def run_cell(drive: Drive, faults: tuple[FaultInterval, ...], overrides: list[str]) -> dict:
     cfg = load_run_configs(ESTIMATORS, overrides)
     _, runs = run_configs(drive, cfg, progress=False)
+    outages = [f for f in faults if f.kind == "outage"]
     out = {}
     for r in runs:
         m = r.metrics
+        measured = np.ones(len(m.t_s), bool)
+        for f in outages:
+            measured &= (m.t_s < f.t_start_s) | (m.t_s > f.t_end_s)
         out[r.label] = {
             "ape_mean_m": m.ape_mean_m,
             "ape_max_m": m.ape_max_m,
+            "ape_max_measured_m": float(m.ape_m[measured].max()),
+            "outage_outside_ellipse": outage_consistency(r.trajectory, drive.ground_truth, outages),
             "runtime_s": r.runtime_s,
             "t_s": m.t_s,
             "ape_m": m.ape_m,
@@ -132,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             for row in rows:
                 drive, faults = drives[row]
                 t0 = time.perf_counter()
-                cell = run_cell(drive, args.overrides)
+                cell = run_cell(drive, faults, args.overrides)
                 if row == "clean":
                     clean = cell
                 for label, res in cell.items():
@@ -160,6 +187,10 @@ def main(argv: list[str] | None = None) -> int:
                 label: {
                     "ape_mean_m": float(np.mean([c[label]["ape_mean_m"] for c in runs])),
                     "ape_max_m": float(np.max([c[label]["ape_max_m"] for c in runs])),
+                    "ape_max_measured_m": float(np.max([c[label]["ape_max_measured_m"] for c in runs])),
+                    "outage_outside_ellipse": None
+                    if runs[0][label]["outage_outside_ellipse"] is None
+                    else float(np.max([c[label]["outage_outside_ellipse"] for c in runs])),
                     "worst_recovery_s": None
                     if runs[0][label]["worst_recovery_s"] is None
                     else float(np.max([c[label]["worst_recovery_s"] for c in runs])),
@@ -177,7 +208,13 @@ def main(argv: list[str] | None = None) -> int:
             ape = {k: c[k]["ape_mean_m"] for k in LABELS}
             p = f"{col}/{row}: "
             checks[p + "batch <= 1.5x its clean"] = ape["batch"] <= 1.5 * clean_batch
-            checks[p + f"max APE < {MAX_APE_M:g} m"] = all(c[k]["ape_max_m"] < MAX_APE_M for k in LABELS)
+            checks[p + f"max APE < {MAX_APE_M:g} m with measurements"] = all(
+                c[k]["ape_max_measured_m"] < MAX_APE_M for k in LABELS
+            )
+            if row == "outage":
+                checks[p + f"outage error inside own ellipse at {1 - MAX_OUTSIDE:.0%}"] = all(
+                    c[k]["outage_outside_ellipse"] <= MAX_OUTSIDE for k in LABELS
+                )
             checks[p + "isam2_online <= ekf"] = ape["isam2_online"] <= ape["ekf"]
             checks[p + "isam2_smoothed < ekf"] = ape["isam2_smoothed"] < ape["ekf"]
             checks[p + "batch < ekf"] = ape["batch"] < ape["ekf"]
@@ -215,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
         "checks": checks,
         "passed": not failed,
     }
-    write_text_atomic(args.out, json.dumps(result, indent=2) + "\n")
+    write_json_atomic(args.out, result)
     return 0 if not failed else 1
 
 

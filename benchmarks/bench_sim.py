@@ -17,7 +17,6 @@ Usage: python benchmarks/bench_sim.py [--out benchmarks/results/bench_sim.json] 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import tempfile
@@ -26,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geoloc.io.atomic import write_text_atomic
+from geoloc.io.atomic import write_json_atomic
 
 
 def _dir_bytes(path: Path) -> int:
@@ -154,7 +153,7 @@ def main() -> None:
         "render": render,
         "drive": drive,
     }
-    write_text_atomic(Path(args.out), json.dumps(report, indent=2) + "\n")
+    write_json_atomic(Path(args.out), report)
 
     print(f"\nfull sensor frames (4 cameras + lidar), {report['threads']} threads, 1-min load average "
           f"{load_before:.1f} before, {os.getloadavg()[0]:.1f} after")  # fmt: skip

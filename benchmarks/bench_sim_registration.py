@@ -16,7 +16,6 @@ benchmarks/bench_robustness.py.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -25,7 +24,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from geoloc.config import load_config  # noqa: E402
-from geoloc.io.atomic import write_text_atomic  # noqa: E402
+from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.sim.imu import ImuNoiseConfig, simulate_imu  # noqa: E402
 from geoloc.sim.measurements import simulate_pose_measurements  # noqa: E402
 from geoloc.sim.motion import random_drive_motion  # noqa: E402
@@ -135,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         f"with outliers {_ape(o, 'batch'):.3f} m; EKF with outliers {_ape(o, 'ekf'):.3f} m"
     )
     result["checks"] = checks
-    write_text_atomic(args.out, json.dumps(result, indent=2) + "\n")
+    write_json_atomic(args.out, result)
     return 0 if all(checks.values()) else 1
 
 

@@ -27,6 +27,7 @@ import logging
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -104,6 +105,13 @@ class StartConfig:
     velocity_sigma_mps: float = 0.5
     unknown_velocity_sigma_mps: float = 10.0
 
+    RANGES: ClassVar[dict[str, str]] = {
+        "sigma_xy_m": ">0",
+        "sigma_yaw_deg": ">0",
+        "velocity_sigma_mps": ">0",
+        "unknown_velocity_sigma_mps": ">0",
+    }
+
 
 @dataclass
 class MeasurementConfig:
@@ -116,6 +124,8 @@ class MeasurementConfig:
     """
 
     position_sigma_m: float | None = None
+
+    RANGES: ClassVar[dict[str, str]] = {"position_sigma_m": ">0"}
 
 
 @dataclass(frozen=True)
@@ -174,6 +184,9 @@ def load_profile(name_or_path: str) -> Profile:
     if not path.is_file():
         names = sorted(p.stem for p in shipped.glob("*.yaml"))
         raise FileNotFoundError(f"profile {name_or_path!r}: no such file or shipped profile (shipped: {names})")
+    from geoloc.io.text import read_text
+
+    read_text(path, "profile")  # UTF-8 (with or without BOM) or an error naming the line and the encoding
     try:
         data = OmegaConf.to_container(OmegaConf.load(path)) or {}
     except Exception as e:  # yaml errors come in several types
@@ -234,10 +247,12 @@ def load_run_configs(
     files = files or {}
     return RunConfigs(
         estimators={n: load_estimator_config(n, files.get(n), [*pre(n), *ov[n]]) for n in names},
-        start=load_config(StartConfig, None, [*pre("start"), *ov["start"]]),
-        metrics=load_config(MetricsConfig, None, [*pre("metrics"), *ov["metrics"]]),
-        measurements=load_config(MeasurementConfig, None, [*pre("measurements"), *ov["measurements"]]),
-        validation=load_config(ValidationConfig, None, [*pre("validation"), *ov["validation"]]),
+        start=load_config(StartConfig, None, [*pre("start"), *ov["start"]], name="start"),
+        metrics=load_config(MetricsConfig, None, [*pre("metrics"), *ov["metrics"]], name="metrics"),
+        measurements=load_config(
+            MeasurementConfig, None, [*pre("measurements"), *ov["measurements"]], name="measurements"
+        ),
+        validation=load_config(ValidationConfig, None, [*pre("validation"), *ov["validation"]], name="validation"),
         profile=None if profile is None else profile.path,
     )
 
@@ -333,7 +348,7 @@ def prepare_inputs(
         raise ValueError(f"{where}: the drive has no IMU samples")
     if drive.ground_truth is None or len(drive.ground_truth) == 0:
         raise ValueError(f"{where}: the drive has no ground truth to take the initial state from")
-    v = validate_inputs(drive.imu, drive.measurements, validation, source=where)
+    v = validate_inputs(drive.imu, drive.measurements, validation, source=where, ground_truth=drive.ground_truth)
     gt = drive.ground_truth
     inside = np.flatnonzero((gt.t_s >= v.imu.t_s[0]) & (gt.t_s <= v.imu.t_s[-1]))
     if len(inside) < 2:
@@ -541,10 +556,9 @@ def route_overrides(overrides: Sequence[str], names: Sequence[str], default: str
 def write_outputs(out_dir, runs: Sequence[EstimatorRun], inputs: RunInputs, json_name: str, context: Mapping) -> dict:
     """Writes OUT/<row>.tum for every run, OUT/<json_name> (:func:`comparison_dict`) and the pictures
     (trajectories.png, errors.png, and comparison.png when there are several rows). Returns the JSON dict."""
-    import json
     from pathlib import Path
 
-    from geoloc.io.atomic import write_text_atomic
+    from geoloc.io.atomic import write_json_atomic
     from geoloc.io.tum import write_tum
     from geoloc.plots import plot_comparison, plot_errors, plot_trajectories
 
@@ -553,7 +567,7 @@ def write_outputs(out_dir, runs: Sequence[EstimatorRun], inputs: RunInputs, json
     for r in runs:
         write_tum(out / f"{r.label}.tum", r.trajectory.t_s, r.trajectory.T_world_body, comment=f"geoloc {r.label}")
     result = comparison_dict(runs, context)
-    write_text_atomic(out / json_name, json.dumps(result, indent=2, default=_json_default) + "\n")
+    write_json_atomic(out / json_name, result)
     title = str(context.get("drive", ""))
     plot_trajectories(inputs.ground_truth, [r.trajectory for r in runs], out / "trajectories.png", title)
     metrics = [r.metrics for r in runs if r.metrics is not None]
@@ -562,14 +576,6 @@ def write_outputs(out_dir, runs: Sequence[EstimatorRun], inputs: RunInputs, json
         if len(runs) > 1:
             plot_comparison(inputs.ground_truth, [r.trajectory for r in runs], metrics, out / "comparison.png", title)
     return result
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 class _IntermixedParser(argparse.ArgumentParser):
@@ -657,9 +663,14 @@ def print_tables(runs: Sequence[EstimatorRun], inputs: RunInputs) -> None:
 
 def run_command(args, cfg: RunConfigs, command: str, json_name: str) -> int:
     """The body of ``geoloc track|smooth|compare``: runs ``cfg`` on ``args.drive``, prints the tables and writes
-    ``args.out`` (the trajectories, ``json_name`` and pictures). Returns the exit status 0."""
-    drive, inputs, runs = run_drive(args.drive, args.sequence, cfg, not args.no_progress)
-    print_tables(runs, inputs)
-    context = {"drive": drive.name, "command": command, "profile": cfg.profile}
-    write_outputs(args.out, runs, inputs, json_name, context)
+    ``args.out`` (the trajectories, ``json_name`` and pictures) as one run (geoloc.io.run_folder: the folder is
+    checked before any work, and replaced whole at the end). Returns the exit status 0."""
+    from geoloc.io.run_folder import output_folder
+
+    with output_folder(args.out, f"geoloc {command}") as folder:
+        drive, inputs, runs = run_drive(args.drive, args.sequence, cfg, not args.no_progress)
+        print_tables(runs, inputs)
+        context = {"drive": drive.name, "command": command, "profile": cfg.profile}
+        write_outputs(folder.staging, runs, inputs, json_name, context)
+        folder.commit({"drive": str(args.drive), "profile": cfg.profile})
     return 0

@@ -23,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
         "against orthophotos, fused with IMU by an EKF or a GTSAM factor graph.",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--debug", action="store_true", help="on an error, the traceback too (implies --verbose)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(runners.__path__), key=lambda m: m.name):
         if info.name == "cli" or info.name.startswith("_"):
@@ -37,16 +38,31 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
+        level=logging.DEBUG if args.verbose or args.debug else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
     )
     if not getattr(args, "func", None):
         parser.print_help()
         return 0 if args.command is None else 2
+    log = logging.getLogger("geoloc")
     try:
         return int(args.func(args) or 0)
-    except (OSError, ValueError) as e:  # bad input, unreadable or unwritable files: a message, no traceback
-        logging.getLogger("geoloc").error("%s", e)
+    except KeyboardInterrupt:
+        log.error("interrupted")
+        return 130
+    except Exception as e:  # every failure: one line, exit 1; the traceback behind --debug
+        if args.debug:
+            log.exception("%s", e)
+        elif isinstance(e, (OSError, ValueError)):  # bad input, unreadable or unwritable files, estimator failures
+            log.error("%s", _one_line(e))
+        else:
+            log.error("%s (geoloc --debug ... shows the traceback)", _one_line(e))
         return 1
+
+
+def _one_line(e: BaseException) -> str:
+    text = " ".join(str(e).split())
+    return text if isinstance(e, (OSError, ValueError)) else f"{type(e).__name__}: {text}"
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from geoloc.aerial import TileSource
 from geoloc.io.drive import open_drive
+from geoloc.io.run_folder import output_folder
 from geoloc.model.drive_registration import register_drive, write_registration_outputs
 from geoloc.model.registration import Registrator, default_model_path, load_model
 from runners._argtypes import positive_int
@@ -41,9 +42,19 @@ def register(subparsers) -> None:
 
 
 def _run(args) -> int:
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out}: exists and is not a folder")
+    with output_folder(args.out, "geoloc register") as folder:  # checked before any work, replaced whole at the end
+        summary = _register(args, folder.staging)
+        folder.commit({"drive": str(args.drive), "method": args.method})
+    log.info(
+        "%d frames registered: recall@1m %.1f %%, @3m %.1f %%, yaw@1deg %.1f %%, median %.2f m, %.1f frames/s",
+        summary.get("frames", 0), 100 * summary.get("recall_1m", 0), 100 * summary.get("recall_3m", 0),
+        100 * summary.get("recall_1deg", 0), summary.get("median_pos_err_m", float("nan")),
+        summary.get("registration_frames_per_s", 0),
+    )  # fmt: skip
+    return 0
+
+
+def _register(args, out: Path) -> dict:
     drive = open_drive(args.drive, sequence=args.sequence)
     tiles_dir = Path(args.tiles) if args.tiles else Path(args.drive) / "aerial"
     if not (tiles_dir / "layout.json").is_file():
@@ -59,11 +70,4 @@ def _run(args) -> int:
         args.seed, progress=not args.no_progress,
         info={"model": model_name if args.method == "learned" else None, "model_info": info},
     )  # fmt: skip
-    summary = write_registration_outputs(out, reg)
-    log.info(
-        "%d frames registered: recall@1m %.1f %%, @3m %.1f %%, yaw@1deg %.1f %%, median %.2f m, %.1f frames/s",
-        summary.get("frames", 0), 100 * summary.get("recall_1m", 0), 100 * summary.get("recall_3m", 0),
-        100 * summary.get("recall_1deg", 0), summary.get("median_pos_err_m", float("nan")),
-        summary.get("registration_frames_per_s", 0),
-    )  # fmt: skip
-    return 0
+    return write_registration_outputs(out, reg)

@@ -24,7 +24,15 @@ import numpy as np
 from geoloc.geometry import xy_yaw_of_T
 from geoloc.types import ImuSamples, PoseMeasurement
 
-__all__ = ["InitialState", "StateEstimate", "Trajectory", "Estimator", "run_estimator", "epoch_times"]
+__all__ = [
+    "InitialState",
+    "StateEstimate",
+    "Trajectory",
+    "Estimator",
+    "EstimationError",
+    "run_estimator",
+    "epoch_times",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -152,6 +160,10 @@ def run_estimator(
 
     Returns:
         (causal trajectory, final trajectory).
+
+    Raises:
+        EstimationError: the estimator failed (a solver error) or produced a non-finite pose; the message names
+            the estimator, the epoch and the last inputs before it.
     """
     from tqdm import tqdm
 
@@ -162,10 +174,54 @@ def run_estimator(
     epochs = epochs[epochs > t0_s]
     estimator.initialize(t0_s, initial)
     j = int(np.searchsorted(imu.t_s, t0_s, side="left"))
+    last_m: PoseMeasurement | None = None
     for t in tqdm(epochs, desc=estimator.name, unit="epoch", disable=not progress, leave=False):
         k = int(np.searchsorted(imu.t_s, t, side="right"))
-        if k > j:
-            estimator.add_imu(imu.rows(j, k))
-            j = k
-        estimator.step(float(t), by_time.get(float(t)))
-    return estimator.causal_trajectory(), estimator.final_trajectory()
+        m = by_time.get(float(t))
+        try:
+            if k > j:
+                estimator.add_imu(imu.rows(j, k))
+                j = k
+            state = estimator.step(float(t), m)
+        except (RuntimeError, np.linalg.LinAlgError) as e:  # GTSAM's solver errors are RuntimeErrors
+            raise EstimationError(_failure(estimator.name, float(t), imu, j, last_m, _first_line(e))) from e
+        last_m = m if m is not None else last_m
+        if not np.isfinite(state.T_world_body).all():  # (covariances may be NaN: unknown, e.g. batch's causal pass)
+            raise EstimationError(_failure(estimator.name, float(t), imu, j, last_m, "non-finite state"))
+    try:
+        causal, final = estimator.causal_trajectory(), estimator.final_trajectory()
+    except (RuntimeError, np.linalg.LinAlgError) as e:
+        raise EstimationError(f"{estimator.name}: failed after the last epoch: {_first_line(e)}") from e
+    for traj in (causal, final):
+        bad = ~np.isfinite(traj.T_world_body).all(axis=(1, 2))
+        if bad.any():
+            t_bad = float(traj.t_s[int(np.argmax(bad))])
+            k = int(np.searchsorted(imu.t_s, t_bad, side="right"))
+            before = [m for m in measurements if m.t_s <= t_bad]
+            what = f"non-finite state in its final trajectory ({int(bad.sum())} of {len(bad)} epochs)"
+            raise EstimationError(_failure(estimator.name, t_bad, imu, k, before[-1] if before else None, what))
+    return causal, final
+
+
+class EstimationError(RuntimeError):
+    """An estimator that failed or produced a non-finite state (the message names the epoch and last inputs)."""
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0] if text else ''}"
+
+
+def _failure(name: str, t_s: float, imu: ImuSamples, n_imu: int, m: PoseMeasurement | None, what: str) -> str:
+    """The message of an :class:`EstimationError`: the epoch and the last IMU sample and measurement before it."""
+    parts = [f"{name}: {what} at the epoch t={t_s:.3f} s"]
+    if n_imu > 0:
+        i = n_imu - 1
+        parts.append(
+            f"last IMU sample {i} at t={imu.t_s[i]:.3f} s (accel {np.round(imu.accel_mps2[i], 3).tolist()} m/s^2, "
+            f"gyro {np.round(imu.gyro_radps[i], 4).tolist()} rad/s)"
+        )
+    if m is not None:
+        yaw = "" if not m.has_yaw else f", yaw {m.yaw_rad:.3f} rad"
+        parts.append(f"last measurement at t={m.t_s:.3f} s (xy {np.round(m.xy_m, 3).tolist()} m{yaw})")
+    return "; ".join(parts)

@@ -6,7 +6,6 @@ ground truth and of the estimators' TUM files.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import resource
@@ -20,7 +19,7 @@ from tqdm import tqdm
 from geoloc.aerial import TileSource
 from geoloc.geo import LocalFrame
 from geoloc.geometry import wrap_angle_rad
-from geoloc.io.atomic import write_text_atomic
+from geoloc.io.atomic import write_json_atomic, write_text_atomic
 from geoloc.io.generic_csv import write_measurements_csv
 from geoloc.model.lifting import prepare_ground
 from geoloc.model.registration import RegistrationResult, Registrator
@@ -202,5 +201,5 @@ def write_registration_outputs(out_dir: str | Path, reg: DriveRegistration) -> d
     summary = reg.summary()
     summary["skipped_frames"] = {str(k): v for k, v in reg.skipped.items()}
     summary = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in summary.items()}
-    write_text_atomic(out / "registration.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    write_json_atomic(out / "registration.json", summary)
     return summary

@@ -23,7 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from geoloc.geo import GeoAnchor
-from geoloc.io.atomic import atomic_path, write_text_atomic
+from geoloc.io.atomic import atomic_path, to_json, write_text_atomic
 from geoloc.io.drive import open_drive
 from geoloc.model.config import ModelConfig
 from geoloc.model.lifting import GroundInput, prepare_ground
@@ -163,7 +163,7 @@ def build_cache(
             "t_s": [float(f.t_s) for f in frames],
             "xy_yaw": poses.tolist(),
         }
-        write_text_atomic(index_path, json.dumps(index) + "\n")
+        write_text_atomic(index_path, to_json(index, indent=None) + "\n")
         out.append(load_cached_drive(folder))
     return out
 

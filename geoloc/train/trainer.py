@@ -18,13 +18,14 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from geoloc.io.atomic import atomic_path, write_text_atomic
+from geoloc.io.atomic import atomic_path, to_json, write_json_atomic
 from geoloc.model.config import ModelConfig
 from geoloc.model.loss import soft_triplet_loss
 from geoloc.model.registration import RegistrationModel, batch_to, save_model
@@ -53,6 +54,17 @@ class OptimConfig:
         grad_clip: clip the gradient norm (0: no clipping).
     """
 
+    RANGES: ClassVar[dict[str, str]] = {
+        "lr": ">0",
+        "weight_decay": ">=0",
+        "layer_decay": ">0",
+        "ema_decay": "[0, 1]",
+        "warmup_steps": ">=0",
+        "margin": ">=0",
+        "delta": ">0",
+        "grad_clip": ">=0",
+    }
+
     lr: float = 3e-4
     weight_decay: float = 1e-3
     layer_decay: float = 0.8
@@ -73,6 +85,13 @@ class ValConfig:
         prior_offset_m: the prior is the ground truth moved by a uniform draw within this radius ...
         prior_offset_deg: ... and this yaw offset.
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "every_steps": ">=1",
+        "frames": ">=1",
+        "prior_offset_m": ">=0",
+        "prior_offset_deg": ">=0",
+    }
 
     every_steps: int = 500
     frames: int = 48
@@ -102,6 +121,16 @@ class TrainConfig:
         device: ``auto`` (CUDA when available, else CPU), ``cpu`` or ``cuda``; under torchrun each process takes
             GPU ``LOCAL_RANK``.
     """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "steps": ">=0",
+        "batch_size": ">=1",
+        "alpha": "[0, 1]",
+        "train_rotations": ">=0",
+        "cell_m": ">0",
+        "checkpoint_every": ">=1",
+        "threads": ">=0",
+    }
 
     data: TrainDataConfig = field(default_factory=TrainDataConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -340,7 +369,7 @@ class Trainer:
                 self.save_checkpoint()
                 if self.rank == 0:
                     with open(log_path, "a") as fh:
-                        fh.write(json.dumps(entry) + "\n")
+                        fh.write(to_json(entry, indent=None) + "\n")
                     bar.set_postfix(loss=f"{entry['mean_loss']:.3f}", top1=f"{entry['mean_top1']:.2f}")
                     log.info("step %d %s", self.step, json.dumps(entry))
         bar.close()
@@ -355,7 +384,7 @@ class Trainer:
                 "weights": "ema",
             }
             save_model(model_path, self.ema, info)
-            write_text_atomic(self.out_dir / "train_config.json", json.dumps(asdict(cfg), indent=2) + "\n")
+            write_json_atomic(self.out_dir / "train_config.json", asdict(cfg))
         return model_path
 
 
