@@ -1,9 +1,11 @@
-"""Benchmark: a 512 x 512 aerial crop at 0.2 m/px from a warm tile cache, random rotations, on 2 cores.
+"""Benchmark: aerial crops from a warm tile cache at random rotations, on 2 cores.
 
-Target (issue 2): under 20 ms. The tiles are made inside the benchmark (no network): the real MassGIS orthophoto of
-../shared/data/orthophoto imported at zoom 19 (0.22 m/px, so the 0.5 m/px image is upsampled), or, when that is
-absent, a generated texture. Also timed, for information: a downsampling crop (1.0 m/px from the same tiles,
-which goes through the anti-aliasing path) and a cold crop (fresh source, tiles decoded from disk).
+Cases, first the one registration waits for: the shipped model's crop (``ModelConfig``: 160 px at 0.5 m/px, a
+downsampling crop through the anti-aliasing path); the paper's 512 px at 0.2 m/px; 512 px at 1.0 m/px (the
+widest anti-aliasing); and, for information, a cold crop (fresh source, tiles decoded from disk). Target: p95
+under 20 ms in every warm case; exits 1 when one misses. The tiles are made inside the benchmark (no network): the
+real MassGIS orthophoto of ../shared/data/orthophoto imported at zoom 19 (0.22 m/px, so the 0.5 m/px image is
+upsampled), or, when that is absent, a generated texture.
 
 Usage: python benchmarks/bench_crop.py [--out benchmarks/results/bench_crop.json] [--n 300]
 """
@@ -24,6 +26,7 @@ import numpy as np
 from geoloc.aerial import TileSource, import_georeferenced_image
 from geoloc.io.atomic import write_json_atomic
 from geoloc.io.images import read_image
+from geoloc.model.config import ModelConfig
 
 ORTHO = Path(__file__).resolve().parents[2] / "shared" / "data" / "orthophoto"
 ORTHO_JPG = ORTHO / "massgis_42.360995_-71.051685_0.5mpp.jpg"
@@ -91,20 +94,33 @@ def main(argv: list[str] | None = None) -> int:
         )
         t0 = time.perf_counter()
         TileSource(tmp).crop(CENTRE_LAT, CENTRE_LON, 33.0, 0.2, 512)
-        results["cold 512 px, 0.2 m/px (fresh source)"] = _stats(np.array([(time.perf_counter() - t0) * 1e3]))
+        cold = _stats(np.array([(time.perf_counter() - t0) * 1e3]))
         tiles = TileSource(tmp)
-        _time_crops(tiles, 20, 0.2, 512, rng)  # warm the cache
-        _time_crops(tiles, 20, 1.0, 512, rng)
-        results["warm 512 px, 0.2 m/px"] = _stats(_time_crops(tiles, args.n, 0.2, 512, rng))
-        results["warm 512 px, 1.0 m/px (anti-aliased)"] = _stats(_time_crops(tiles, args.n, 1.0, 512, rng))
+        model = ModelConfig()
+        cases = {
+            f"registration: {model.aerial_size_px} px, {model.mpp:g} m/px (the shipped model)": (
+                model.mpp,
+                model.aerial_size_px,
+            ),
+            "warm 512 px, 0.2 m/px (the paper's crop)": (0.2, 512),
+            "warm 512 px, 1.0 m/px (anti-aliased)": (1.0, 512),
+        }
+        for mpp, size in cases.values():
+            _time_crops(tiles, 20, mpp, size, rng)  # warm the cache
+        for name, (mpp, size) in cases.items():
+            results[name] = _stats(_time_crops(tiles, args.n, mpp, size, rng))
+        results["cold 512 px, 0.2 m/px (fresh source)"] = cold
 
-    main_case = results["warm 512 px, 0.2 m/px"]
+    warm = [k for k in results if not k.startswith("cold")]
+    main_case = results[warm[0]]
+    checks = {f"{k}: p95 < {TARGET_MS:g} ms": results[k]["p95_ms"] < TARGET_MS for k in warm}
     report = {
         "benchmark": "bench_crop",
-        "case": "512 x 512 crop at 0.2 m/px, warm cache, random bearings",
+        "case": warm[0],
         **{k: main_case[k] for k in ("p50_ms", "p95_ms", "mean_ms", "n")},
         "target_ms": TARGET_MS,
-        "meets_target": main_case["p95_ms"] < TARGET_MS,
+        "meets_target": all(checks.values()),
+        "checks": checks,
         "cases": results,
         "tiles": {"source": source, "zoom": layout.zoom, "tile_mpp": layout.ground_mpp(CENTRE_LAT)},
         "machine": {
@@ -121,9 +137,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'case':<42} {'p50 ms':>8} {'p95 ms':>8} {'mean ms':>8} {'n':>5}")
     for name, s in results.items():
         print(f"{name:<42} {s['p50_ms']:8.2f} {s['p95_ms']:8.2f} {s['mean_ms']:8.2f} {s['n']:5d}")
-    verdict = "meets" if report["meets_target"] else "MISSES"
-    print(f"target: p95 < {TARGET_MS:.0f} ms for the warm 0.2 m/px case: {verdict}; wrote {args.out}")
-    return 0
+    for k, v in checks.items():
+        print(f"{k}: {'PASS' if v else 'FAIL'}")
+    print(f"wrote {args.out}")
+    return 0 if report["meets_target"] else 1
 
 
 if __name__ == "__main__":

@@ -9,7 +9,9 @@
 - Batch (configs/estimators/batch.yaml): LM time for 10,000 poses, and the marginal covariances separately.
 - EKF (configs/estimators/ekf.yaml): updates (``step`` with a measurement) per second.
 
-    /work/venv/bin/python benchmarks/bench_estimator_speed.py [--out ...] [--steps 10100]
+    python benchmarks/bench_estimator_speed.py [--out ...] [--steps 10100]
+
+Exits 1 when iSAM2's cost is not bounded.
 """
 
 from __future__ import annotations
@@ -96,15 +98,21 @@ def main(argv: list[str] | None = None) -> int:
 
     n_batch = min(args.batch_poses, len(inputs.measurements))
     batch = build_estimator("batch", load_estimator_config("batch", None, extra))
+    t_collect = time.perf_counter()
     drive_estimator(batch, inputs, n_batch, "batch (collect)")
     t = time.perf_counter()
     r = batch.smooth()
+    t_end = time.perf_counter()
     result["batch"] = {
         "poses": n_batch + 1,
-        "total_s": time.perf_counter() - t,
+        "whole_s": t_end - t_collect,  # what `geoloc smooth` waits for: stepping (IMU, gated start) + smooth()
+        "collect_s": t - t_collect,
+        "smooth_s": t_end - t,
+        "build_s": r.build_s,
         "optimize_s": r.optimize_s,
         "covariance_s": r.covariance_s,
         "lm_iterations": r.iterations,
+        "lm_iterations_per_pass": list(r.iterations_per_pass),
     }
 
     ekf = build_estimator("ekf", load_estimator_config("ekf"))
@@ -126,12 +134,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     b = result["batch"]
     print(
-        f"batch, {b['poses']} poses: LM {b['optimize_s']:.2f} s ({b['lm_iterations']} iterations), "
-        f"marginals {b['covariance_s']:.2f} s"
+        f"batch, {b['poses']} poses: whole {b['whole_s']:.2f} s = stepping {b['collect_s']:.2f} s + smooth() "
+        f"{b['smooth_s']:.2f} s (graphs {b['build_s']:.2f} s, LM {b['optimize_s']:.2f} s in {b['lm_iterations']} "
+        f"iterations over {len(b['lm_iterations_per_pass'])} passes, marginals {b['covariance_s']:.2f} s)"
     )
     print(f"EKF: {result['ekf']['updates_per_s']:.0f} updates/s")
     write_json_atomic(args.out, result)
-    return 0
+    return 0 if res_isam2["bounded"] else 1
 
 
 if __name__ == "__main__":

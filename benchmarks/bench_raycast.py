@@ -196,11 +196,9 @@ def main() -> int:
             f"{r['raycast_s_per_frame']:8.3f} "
             f"{r['aerial']['s_per_tile']:8.3f} {r['aerial']['s_per_km2']:8.1f}"
         )
-    print(
-        f"target {TARGET_RAYS_PER_S / 1e6:.1f} Mrays/s: {'met' if out['meets_target'] else 'NOT met'} (worst {worst})"
-    )
+    print(f"target {TARGET_RAYS_PER_S / 1e6:.1f} Mrays/s: {'PASS' if out['meets_target'] else 'FAIL'} (worst {worst})")
     print(f"wrote {args.out}")
-    return 0
+    return 0 if out["meets_target"] else 1
 
 
 if __name__ == "__main__":

@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         "prior_offset_m": args.prior_offset_m,
         "prior_offset_deg": args.prior_offset_deg,
         "seed": args.seed,
-        "model": args.model or str(default_model_path()),
+        "model": args.model or str(default_model_path().relative_to(Path(__file__).resolve().parents[1])),
         "model_info": info,
         "model_config": cfg.__dict__,
         "data_and_cache_s": t_data,

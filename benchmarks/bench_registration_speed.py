@@ -200,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
         "machine": {"cpu": _cpu_name(), "torch_threads": torch.get_num_threads(), "torch": torch.__version__},
         "drive": root.name,
         "frames": args.frames,
-        "model": args.model or str(default_model_path()),
+        "model": args.model or str(default_model_path().relative_to(Path(__file__).resolve().parents[1])),
         "model_config": model.cfg.__dict__,
         "end_to_end": e2e,
         "frames_per_s": fps,

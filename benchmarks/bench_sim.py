@@ -121,7 +121,10 @@ def bench_drive(duration_s: float, render_every: int, seed: int, keep: Path | No
     }
 
 
-def main() -> None:
+TARGET_FRAMES_PER_S = 2.0
+
+
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "bench_sim.json"))
     ap.add_argument("--frames", type=int, default=12)
@@ -142,7 +145,8 @@ def main() -> None:
     drive = None if args.no_drive else bench_drive(args.drive_s, args.render_every, args.seed, args.keep)
     report = {
         "benchmark": "bench_sim",
-        "target_frames_per_s": 2.0,
+        "target_frames_per_s": TARGET_FRAMES_PER_S,
+        "meets_target": all(r["frames_per_s"] >= TARGET_FRAMES_PER_S for r in render),
         "threads": numba.get_num_threads(),
         "machine": {
             "cpus": os.cpu_count(),
@@ -171,8 +175,12 @@ def main() -> None:
             print(f"  {k:42s} {v / 1e6:10.1f} MB")
         print(f"  {'total as written':42s} {drive['bytes_total'] / 1e6:10.1f} MB")
         print(f"  {'full-rate drive' + ext:42s} {drive['bytes_full_rate_total'] / 1e9:10.2f} GB")
+    for r in render:
+        ok = r["frames_per_s"] >= TARGET_FRAMES_PER_S
+        print(f"{r['style']}: frames/s >= {TARGET_FRAMES_PER_S:g}: {'PASS' if ok else 'FAIL'}")
     print(f"\nwrote {args.out}")
+    return 0 if report["meets_target"] else 1
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -48,12 +48,14 @@ class BatchResult:
 
     Attributes:
         trajectory: smoothed states at every epoch (with x, y, yaw marginal covariances unless disabled).
-        iterations: LM iterations.
+        iterations: LM iterations of every pass together (a GNC pass, whose count gtsam does not expose, left out).
         initial_error: graph error at the initial values.
         final_error: graph error at the solution.
-        optimize_s: time spent in LM, seconds.
+        optimize_s: time spent in LM (every pass), seconds.
         covariance_s: time spent computing marginals, seconds.
         values: the solution (gtsam.Values).
+        build_s: time spent building the graphs (every pass), seconds.
+        iterations_per_pass: LM iterations of each pass (the first is GNC's with ``batch.optimizer=gnc``).
     """
 
     trajectory: Trajectory
@@ -63,6 +65,8 @@ class BatchResult:
     optimize_s: float
     covariance_s: float
     values: gtsam.Values
+    build_s: float = 0.0
+    iterations_per_pass: tuple[int, ...] = ()
 
 
 class BatchSmoother(Estimator):
@@ -160,35 +164,41 @@ class BatchSmoother(Estimator):
         """
         values = initial_values if initial_values is not None else self._initial_values()
         passes = 1 + (self.cfg.batch.nonholonomic_passes if self.cfg.graph.constraints.nonholonomic else 0)
-        t_opt = 0.0
+        t_opt = t_build = 0.0
+        per_pass: list[int] = []
         self._gnc_outliers = set()
         for p in range(passes):
             gnc = p == 0 and self.cfg.batch.optimizer == "gnc"
-            graph, meas_idx = self._build_graph(values if p > 0 else None, plain=gnc)
             t0 = time.perf_counter()
-            initial_error = graph.error(values)
+            graph, meas_idx = self._build_graph(values if p > 0 else None, plain=gnc)
+            t_build += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            if p == 0:
+                initial_error = graph.error(values)
             params = gtsam.LevenbergMarquardtParams()
             params.setMaxIterations(self.cfg.batch.max_iterations)
             params.setRelativeErrorTol(self.cfg.batch.relative_error_tol)
             if gnc:
-                values = self._gnc(graph, values, params, meas_idx)
-                iterations = -1
+                values, n_iter = self._gnc(graph, values, params, meas_idx)
             else:
                 optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
                 values = optimizer.optimize()
-                iterations = int(optimizer.iterations())
+                n_iter = int(optimizer.iterations())
+            per_pass.append(n_iter)
             t_opt += time.perf_counter() - t0
         t0 = time.perf_counter()
         states = self._states(graph, values)
         t_cov = time.perf_counter() - t0
         self.result = BatchResult(
             trajectory=Trajectory.from_states(states, "batch"),
-            iterations=iterations,
+            iterations=sum(n for n in per_pass if n >= 0),
             initial_error=float(initial_error),
             final_error=float(graph.error(values)),
             optimize_s=t_opt,
             covariance_s=t_cov,
             values=values,
+            build_s=t_build,
+            iterations_per_pass=tuple(per_pass),
         )
         log.info(
             "batch: %d epochs, %d LM iterations, error %.4g -> %.4g, %.2f s (+%.2f s covariances)",
@@ -247,8 +257,12 @@ class BatchSmoother(Estimator):
                 meas_idx[before + 1] = k  # GraphBuilder.epoch: IMU factor, then the measurement factor
         return graph, meas_idx
 
-    def _gnc(self, graph, values: gtsam.Values, lm_params, meas_idx: dict[int, int]) -> gtsam.Values:
-        """Graduated non-convexity (Geman-McClure) over the measurement factors; records the rejected epochs."""
+    def _gnc(self, graph, values: gtsam.Values, lm_params, meas_idx: dict[int, int]) -> tuple[gtsam.Values, int]:
+        """Graduated non-convexity (Geman-McClure) over the measurement factors; records the rejected epochs.
+
+        Returns:
+            (the solution, -1: gtsam's GncLMOptimizer does not expose its iteration count).
+        """
         params = gtsam.GncLMParams(lm_params)
         params.setLossType(gtsam.GncLossType.GM)
         params.setKnownInliers([i for i in range(graph.size()) if i not in meas_idx])
@@ -258,7 +272,7 @@ class BatchSmoother(Estimator):
         result = optimizer.optimize()
         weights = np.asarray(optimizer.getWeights())
         self._gnc_outliers = {k for i, k in meas_idx.items() if weights[i] < 0.5}
-        return result
+        return result, -1
 
     def _initial_values(self) -> gtsam.Values:
         values = gtsam.Values()

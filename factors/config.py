@@ -127,9 +127,9 @@ class ConstraintConfig:
 
     z_sigma_m: float = 5.0
     roll_pitch_sigma_rad: float = 0.1
-    nonholonomic: bool = False
-    lateral_sigma_mps: float = 0.3
-    vertical_sigma_mps: float = 0.3
+    nonholonomic: bool = True
+    lateral_sigma_mps: float = 0.1
+    vertical_sigma_mps: float = 0.1
 
 
 @dataclass
@@ -181,7 +181,7 @@ class Isam2Config:
         "recovered_after_s": ">=0",
     }
 
-    lag_s: float = 30.0
+    lag_s: float = 5.0
     relinearize_threshold: float = 0.01
     relinearize_skip: int = 1
     extra_updates: int = 0

@@ -91,16 +91,23 @@ class StartConfig:
     """How the estimators start (override as ``start.KEY=VALUE``).
 
     Attributes:
-        sigma_xy_m: sigma of the initial position.
-        sigma_yaw_deg: sigma of the initial yaw.
+        source: ``ground_truth`` (the ground truth's pose at its first epoch inside the IMU's span, with the sigmas
+            below) or ``measurements`` (only what the estimators are given: the first measurement's position and
+            covariance, its yaw or else the direction of the chord to the first later measurement at least
+            ``min_chord_m`` away, with ``sigma_yaw_deg``; it is the start, not also an update).
+        sigma_xy_m: sigma of the initial position (``ground_truth``).
+        sigma_yaw_deg: sigma of the initial yaw (``ground_truth``, and a chord's yaw).
+        min_chord_m: the shortest chord a start yaw is taken from (``measurements``).
         velocity: ``truth`` (finite difference of the ground truth, sigma ``velocity_sigma_mps``) or ``unknown``
             (zero with sigma ``unknown_velocity_sigma_mps``).
         velocity_sigma_mps: sigma of a known initial velocity.
         unknown_velocity_sigma_mps: sigma of an unknown initial velocity.
     """
 
+    source: str = "ground_truth"
     sigma_xy_m: float = 0.5
     sigma_yaw_deg: float = 2.0
+    min_chord_m: float = 5.0
     velocity: str = "truth"
     velocity_sigma_mps: float = 0.5
     unknown_velocity_sigma_mps: float = 10.0
@@ -108,9 +115,18 @@ class StartConfig:
     RANGES: ClassVar[dict[str, str]] = {
         "sigma_xy_m": ">0",
         "sigma_yaw_deg": ">0",
+        "min_chord_m": ">0",
         "velocity_sigma_mps": ">0",
         "unknown_velocity_sigma_mps": ">0",
     }
+
+    def __post_init__(self):
+        if self.source not in ("ground_truth", "measurements"):
+            raise ValueError(f"source={self.source!r}: expected 'ground_truth' or 'measurements'")
+        if self.velocity not in ("truth", "unknown"):
+            raise ValueError(f"velocity={self.velocity!r}: expected 'truth' or 'unknown'")
+        if self.source == "measurements" and self.velocity == "truth":
+            raise ValueError("velocity='truth' needs source='ground_truth' (set start.velocity=unknown)")
 
 
 @dataclass
@@ -339,8 +355,8 @@ def prepare_inputs(
     start (see the module docstring).
 
     Raises:
-        ValueError: no IMU, no ground truth to start from, invalid inputs (geoloc.estimation.validate), or a
-            non-positive ``position_sigma_m``.
+        ValueError: no IMU, no ground truth (to start from, or to evaluate against), nothing to start from,
+            invalid inputs (geoloc.estimation.validate), or a non-positive ``position_sigma_m``.
     """
     start = start or StartConfig()
     where = str(drive.root or drive.name)
@@ -354,24 +370,26 @@ def prepare_inputs(
     if len(inside) < 2:
         raise ValueError(f"{where}: fewer than 2 ground-truth epochs inside the IMU's time span")
     i0 = int(inside[0])
-    t0 = float(gt.t_s[i0])
-    T0 = gt.T_world_body[i0]
-    if start.velocity == "truth":
-        i1 = int(inside[1])
-        vel = (gt.T_world_body[i1, :3, 3] - T0[:3, 3]) / (gt.t_s[i1] - t0)
-        vel_sigma = start.velocity_sigma_mps
-    elif start.velocity == "unknown":
-        vel, vel_sigma = None, start.unknown_velocity_sigma_mps
-    else:
-        raise ValueError(f"start.velocity: {start.velocity!r} is not 'truth' or 'unknown'")
-    cov0 = np.diag([start.sigma_xy_m**2, start.sigma_xy_m**2, np.deg2rad(start.sigma_yaw_deg) ** 2])
-    measurements = tuple(m for m in v.measurements if m.t_s > t0)
+    usable = v.measurements
     sigma = None if measurements_cfg is None else measurements_cfg.position_sigma_m
     if sigma is not None:
         if not (np.isfinite(sigma) and sigma > 0):
             raise ValueError(f"measurements.position_sigma_m={sigma!r}: must be positive and finite")
-        measurements = tuple(_with_position_sigma(m, sigma) for m in measurements)
-    epochs = gt.t_s[inside[1:]]
+        usable = tuple(_with_position_sigma(m, sigma) for m in usable)
+    if start.source == "measurements":
+        t0, T0, cov0 = _start_from_measurements(usable, start, where)
+    else:
+        t0 = float(gt.t_s[i0])
+        T0 = gt.T_world_body[i0]
+        cov0 = np.diag([start.sigma_xy_m**2, start.sigma_xy_m**2, np.deg2rad(start.sigma_yaw_deg) ** 2])
+    if start.velocity == "truth":
+        i1 = int(inside[1])
+        vel = (gt.T_world_body[i1, :3, 3] - T0[:3, 3]) / (gt.t_s[i1] - t0)
+        vel_sigma = start.velocity_sigma_mps
+    else:
+        vel, vel_sigma = None, start.unknown_velocity_sigma_mps
+    measurements = tuple(m for m in usable if m.t_s > t0)
+    epochs = gt.t_s[inside[gt.t_s[inside] > t0]]
     held_out = np.setdiff1d(epochs, [m.t_s for m in measurements])
     if len(held_out) == len(epochs):  # no measurement at a ground-truth epoch: nothing is "held out"
         held_out = np.zeros(0)
@@ -386,6 +404,31 @@ def prepare_inputs(
         T_body_imu=None if drive.rig is None else drive.rig.T_body_imu,
         warnings=v.warnings,
     )
+
+
+def _start_from_measurements(
+    measurements: Sequence[PoseMeasurement], start: StartConfig, where: str
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """(t0_s, T_world_body (4, 4), cov_xy_yaw (3, 3)) from the first measurement (see :class:`StartConfig`)."""
+    if not measurements:
+        raise ValueError(f"{where}: start.source=measurements, but there are no measurements to start from")
+    m0 = measurements[0]
+    cov = np.zeros((3, 3))
+    cov[:2, :2] = m0.cov[:2, :2]
+    if m0.has_yaw:
+        yaw, cov[2, 2] = float(m0.yaw_rad), float(m0.cov[2, 2])
+    else:
+        far = [m for m in measurements[1:] if np.linalg.norm(m.xy_m - m0.xy_m) >= start.min_chord_m]
+        if not far:
+            raise ValueError(
+                f"{where}: start.source=measurements: no measurement lies {start.min_chord_m:g} m from the first "
+                f"(start.min_chord_m) to take the start yaw from"
+            )
+        d = far[0].xy_m - m0.xy_m
+        yaw, cov[2, 2] = float(np.arctan2(d[1], d[0])), np.deg2rad(start.sigma_yaw_deg) ** 2
+    from geoloc.geometry import T_from_xy_yaw
+
+    return float(m0.t_s), T_from_xy_yaw(m0.xy_m[0], m0.xy_m[1], yaw, 0.0), cov
 
 
 def _with_position_sigma(m: PoseMeasurement, sigma_m: float) -> PoseMeasurement:
@@ -478,6 +521,8 @@ def _statistics(name: str, est: Estimator) -> dict:
         r = est.result  # type: ignore[attr-defined]
         return {
             "lm_iterations": r.iterations,
+            "lm_iterations_per_pass": list(r.iterations_per_pass),
+            "build_s": r.build_s,
             "optimize_s": r.optimize_s,
             "covariance_s": r.covariance_s,
             "downweighted": len(est.downweighted_t_s),  # type: ignore[attr-defined]

@@ -337,3 +337,19 @@ def test_shipped_yaml_loads(rel):
     cfg = LOADERS[rel](rel)
     if dataclasses.is_dataclass(cfg):
         check_ranges(cfg)
+
+
+@pytest.mark.parametrize("name", ["ekf", "isam2", "batch"])
+def test_shipped_estimator_yaml_equals_the_code_defaults(name):
+    """One source: configs/estimators/*.yaml hold exactly the schema defaults (unit tests that build configs from
+    code run what `geoloc compare` runs)."""
+    from runners._estimators import _schema, load_estimator_config
+
+    def differences(a, b, prefix=""):
+        if dataclasses.is_dataclass(a):
+            for f in dataclasses.fields(a):
+                yield from differences(getattr(a, f.name), getattr(b, f.name), f"{prefix}{f.name}.")
+        elif a != b:
+            yield f"{prefix[:-1]}: yaml {a!r}, code {b!r}"
+
+    assert list(differences(load_estimator_config(name), _schema(name)())) == []
