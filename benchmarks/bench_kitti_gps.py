@@ -6,10 +6,11 @@ Target: smoothed 2-D RMSE on the held-out epochs <= 0.70 m (aim 0.5 m). Also rep
 EKF, IMU-only and iSAM2's per-update time.
 
 Peer: GTSAM's IMUKittiExampleGPS (benchmarks/_gtsam_kitti_example.py: the wheel's Python example, QR instead of
-its CHOLESKY, which fails on gtsam 4.3; reasons and every other change there), run after geoloc's estimators in
-this process on this machine. It gets exactly geoloc's fixes (GPS epochs i % every_n == 0 after the start; checked)
-and is evaluated by the same metric code at the same held-out epochs and at all epochs; its figures go under
-``gtsam_example`` in the JSON (held_out_rmse_m, all_rmse_m, update_ms_median, update_ms_p95, total_s,
+its CHOLESKY, which fails on gtsam 4.3, and where the example still diverges, as at --every-n 6 and 7, a rerun
+with relinearizeSkip 1 recorded under ``fallback``; reasons and every other change there), run after geoloc's
+estimators in this process on this machine. It gets exactly geoloc's fixes (GPS epochs i % every_n == 0 after
+the start; checked) and is evaluated by the same metric code at the same held-out epochs and at all epochs; its
+figures go under ``gtsam_example`` in the JSON (held_out_rmse_m, all_rmse_m, update_ms_median, update_ms_p95, total_s,
 n_updates, ...), in place of the constants this file carried before (0.77 m, 0.73 m, 0.47 ms, measured elsewhere).
 ``ratios_to_gtsam_example``: geoloc's batch / smoothed / online iSAM2 / EKF held-out RMSE over the peer's, and
 geoloc's iSAM2 per-update time (median, p95; ``time.perf_counter`` around the smoother update, as in
@@ -134,6 +135,12 @@ def run_peer(every_n: int, inputs, runs, result: dict, metrics_cfg, after_first_
         f"{'(C++ bias walk)':<16}{cpp['held_out_rmse_m']:>12.3f}{'':>8}"
         f"{cpp['held_out_after_first_fix']['ape_rmse_m']:>12.3f}{'':>8}{cpp['all_rmse_m']:>10.3f}"
     )
+    online = peer["online_held_out_after_first_update"]
+    if online is not None:
+        print(
+            f"(the example's online estimate, read after each update from its first on: held-out RMSE "
+            f"{online['ape_rmse_m']:.3f} m at {online['n_epochs']} epochs)"
+        )
     head = f"{'per update':<16}{'median ms':>12}{'p95 ms':>10}{'cpu med ms':>12}{'updates':>9}{'total s':>9}"
     print("\n" + head)
     print("-" * len(head))
