@@ -1,10 +1,9 @@
+import gtsam  # noqa: F401  (a hard dependency, and the shipper of the logs: missing must fail)
 import numpy as np
 import pytest
 
 from geoloc.io.generic_csv import read_generic_drive
 from runners.cli import main
-
-pytest.importorskip("gtsam")
 
 
 def test_convert_gtsam_kitti_every_10(tmp_path, capsys):

@@ -2,6 +2,7 @@ import math
 
 import numpy as np
 import pytest
+from imu_drift import drift_is_consistent, drift_ratio, planar_drift_cov, scaled_noise
 
 from geoloc.config import load_config
 from geoloc.estimation.ekf import EkfConfig, EkfEstimator, ImuOnlyEkf, chi2_quantile, ctra_step
@@ -9,7 +10,7 @@ from geoloc.estimation.interface import InitialState, run_estimator
 from geoloc.metrics import evaluate_trajectory
 from geoloc.sim.imu import ImuNoiseConfig, simulate_imu
 from geoloc.sim.measurements import simulate_pose_measurements
-from geoloc.sim.motion import SpeedProfileConfig, random_drive_motion
+from geoloc.sim.motion import SpeedProfileConfig, VehicleMotion, random_drive_motion
 from geoloc.types import ImuSamples, PoseMeasurement
 
 FLAT = SpeedProfileConfig(pitch_per_accel_rad_per_mps2=0.0, roll_per_accel_rad_per_mps2=0.0)
@@ -148,14 +149,55 @@ def test_imu_gap_is_bridged(noisy_drive):
     assert sig[1][1] > 2 * sig[0][1] and sig[1][0] == pytest.approx(sig[0][0])
 
 
-def test_dead_reckoning_drift_in_five_minutes():
+@pytest.fixture(scope="module")
+def five_minutes():
+    """A 5-minute drive and the error of its noise-free IMU-only dead reckoning (the model's own, deterministic)."""
     motion = random_drive_motion(12, 300.0)
-    drift = []
-    for seed in range(3):
-        imu = simulate_imu(motion, None, ImuNoiseConfig(), np.random.default_rng(seed))
-        causal, _ = run_estimator(ImuOnlyEkf(), imu, [], _initial(motion), 0.0, extra_epochs_t_s=[300.0])
-        drift.append(evaluate_trajectory(causal, motion.poses()).ape_m[-1])
-    assert 10.0 < np.median(drift) < 1000.0  # "tens to hundreds of metres" (issue 4)
+    return motion, _dead_reckoning_error(motion, simulate_imu(motion))
+
+
+def _dead_reckoning_error(motion, imu) -> np.ndarray:
+    causal, _ = run_estimator(ImuOnlyEkf(), imu, [], _initial(motion), 0.0, extra_epochs_t_s=[300.0])
+    assert causal.t_s[-1] == motion.t_s[-1] == 300.0
+    return causal.xy_yaw[-1, :2] - motion.position_world_m[-1, :2]
+
+
+@pytest.mark.parametrize("scale", [1.0, 10.0])  # 0.1x (ratio 0.10) is caught too; left out for time
+def test_dead_reckoning_drift_in_five_minutes(five_minutes, scale):
+    """IMU-only EKF for 5 min: tens to hundreds of metres, the noise's share as its figures predict (10x is caught).
+
+    The planar model's own error (gravity leaking through the suspension pitch into the forward acceleration,
+    ~70 m here) is that of the noise-free run; the rest is linear in the noise, with the covariance that
+    tests/imu_drift.py propagates from the configured yaw-rate and forward-acceleration noise along the drive
+    (sigma ~115 m east, ~40 m north). Measured ratio 1.02 at the configured noise, 11.3 at 10x, 0.10 at 0.1x;
+    the old window (median 10 to 1000 m) let both slips through (raw medians 316 m and 72 m).
+    """
+    motion, model_error = five_minutes
+    noise = ImuNoiseConfig()
+    cov = planar_drift_cov(motion, noise)
+    imus = [simulate_imu(motion, None, scaled_noise(noise, scale), np.random.default_rng(s)) for s in range(3)]
+    drift = np.array([_dead_reckoning_error(motion, imu) for imu in imus])
+    if scale == 1.0:
+        assert 10.0 < np.median(np.linalg.norm(drift, axis=1)) < 1000.0  # "tens to hundreds of metres" (issue 4)
+    noise_share = drift - model_error
+    assert drift_is_consistent(noise_share, cov) == (scale == 1.0), (scale, drift_ratio(noise_share, cov))
+
+
+def test_planar_drift_model_matches_the_closed_form_on_a_straight_road():
+    """The planar drift covariance of tests/imu_drift.py on a straight road is the textbook integrated-noise sum."""
+    T, v = 200.0, 10.0
+    t = np.linspace(0.0, T, 2001)
+    z = np.zeros((len(t), 3))
+    pos = np.column_stack([v * t, z[:, :2]])
+    straight = VehicleMotion(t, pos, np.tile([v, 0.0, 0.0], (len(t), 1)), z, z, z)
+    n = ImuNoiseConfig()
+
+    def integrated(white, turn_on, rw):  # twice-integrated white noise, turn-on bias and bias random walk
+        return white**2 * T**3 / 3 + (turn_on * T**2 / 2) ** 2 + rw**2 * T**5 / 20
+
+    along = integrated(n.accel_noise_density_mps2_rthz, n.accel_bias_sigma_mps2, n.accel_bias_rw_mps2_rts)
+    across = v**2 * integrated(n.gyro_noise_density_radps_rthz, n.gyro_bias_sigma_radps, n.gyro_bias_rw_radps_rts)
+    np.testing.assert_allclose(planar_drift_cov(straight, n), np.diag([along, across]), rtol=0.01)
 
 
 def test_predict_changes_nothing_and_order_is_enforced(noisy_drive):
@@ -202,7 +244,6 @@ def test_lost_filter_recovers_by_reset(noisy_drive):
 
 
 def test_real_kitti_logs_with_sparse_gps():
-    pytest.importorskip("gtsam")
     from geoloc.estimation.validate import validate_inputs
     from geoloc.io.gtsam_kitti import gtsam_kitti_drive
 

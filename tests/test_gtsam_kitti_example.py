@@ -8,8 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("gtsam")
-
 from geoloc.io.gtsam_kitti import gtsam_kitti_drive  # noqa: E402
 from geoloc.metrics import evaluate_trajectory  # noqa: E402
 from runners._estimators import prepare_inputs  # noqa: E402

@@ -109,7 +109,6 @@ def test_generic_csv_example(tmp_path):
 
 
 def test_gtsam_kitti_example_reads_the_wheel_logs():
-    pytest.importorskip("gtsam")
     from geoloc.io.gtsam_kitti import read_gtsam_kitti_gps
 
     drive = open_drive_from_config(load_dataset_config("datasets/gtsam_kitti.yaml"))

@@ -6,6 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import geoloc.io.kitti360 as kitti360
+import geoloc.io.kitti_raw as kitti_raw
 from geoloc.geo import GeoAnchor
 from geoloc.geometry import T_from_xy_yaw
 from geoloc.io.drive import open_drive
@@ -273,7 +275,6 @@ def test_open_drive_generic_refuses_sequence(tmp_path):
 
 
 def test_open_drive_kitti360_dispatch(tmp_path, monkeypatch):
-    kitti360 = pytest.importorskip("geoloc.io.kitti360")
     seq = "2013_05_28_drive_0003_sync"
     (tmp_path / "calibration").mkdir()
     (tmp_path / "data_poses" / seq).mkdir(parents=True)
@@ -290,7 +291,6 @@ def test_open_drive_kitti360_dispatch(tmp_path, monkeypatch):
 
 
 def test_open_drive_kitti_raw_dispatch(tmp_path, monkeypatch):
-    kitti_raw = pytest.importorskip("geoloc.io.kitti_raw")
     calls = []
     monkeypatch.setattr(kitti_raw, "read_kitti_raw_drive", lambda d, **k: calls.append(d) or Drive(name=d.name))
     for name in ("2011_09_26_drive_0001_sync", "2011_10_03_drive_0027_extract"):

@@ -3,14 +3,13 @@ docs/formats/generic_csv.md ("gtsam KITTI logs"), checked on the data."""
 
 import math
 
+import gtsam  # noqa: F401  (a hard dependency, and the shipper of the logs: missing must fail)
 import numpy as np
 import pytest
 
-pytest.importorskip("gtsam")
-
-from geoloc.geometry import wrap_angle_rad  # noqa: E402
-from geoloc.io.generic_csv import read_generic_drive  # noqa: E402
-from geoloc.io.gtsam_kitti import (  # noqa: E402
+from geoloc.geometry import wrap_angle_rad
+from geoloc.io.generic_csv import read_generic_drive
+from geoloc.io.gtsam_kitti import (
     DEFAULT_GPS_SIGMA_M,
     GPS_FILE,
     IMU_FILE,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import builtins
 import io
+import math
 import shutil
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import cv2
 import kitti_fixtures as kf
 import numpy as np
 import pytest
+from test_io_oxts import check_signed_drive, signed_oxts_lines
 
 from geoloc.geo import GeoAnchor
 from geoloc.geometry import inv_T, make_T, rpy_to_R, transform_points
@@ -53,6 +55,17 @@ def test_fixture_rig_in_body_frame(tmp_path):
     assert rig.camera("cam_3").intrinsics == MeiIntrinsics(
         p["xi"], p["k1"], p["k2"], p["p1"], p["p2"], p["gamma1"], p["gamma2"], p["u0"], p["v0"], *kf.FISH_SIZE_PX
     )
+
+
+def test_hand_made_oxts_give_the_documented_axes(tmp_path):
+    """Without real data: the KITTI-360 reader's OXTS ground truth and IMU of hand-made records have their signs."""
+    root = kf.write_kitti360(tmp_path, n=2, cameras=(), placeholder=True, pose_frames=())
+    for i, line in enumerate(signed_oxts_lines()):
+        (root / "data_poses_oxts" / "data_poses" / SEQ / "oxts" / "data" / f"{i:010d}.txt").write_text(line)
+    body = read_kitti360_drive(root, SEQ, ground_truth="oxts", imu_source="oxts")
+    level = read_kitti360_drive(root, SEQ, ground_truth="oxts", imu_source="oxts", oxts_imu_axes="level")
+    np.testing.assert_array_equal(body.rig.T_body_imu, np.eye(4))
+    check_signed_drive(body.ground_truth.T_world_body, body.imu, level.imu)
 
 
 def test_lidar_to_rectified_camera_like_kitti360scripts(tmp_path):
@@ -219,6 +232,79 @@ def test_bad_calibration_files(tmp_path):
     velo.write_text(velo.read_text().replace(velo.read_text().split()[3], "nan", 1))
     with pytest.raises(KittiFormatError, match=rf"{velo}:1: value 4 is 'nan'"):
         read_kitti360_drive(root, SEQ)
+
+
+# KITTI-360's own fisheye calibrations (calibration/image_02.yaml, image_03.yaml), full precision
+K360_PUBLISHED_MEI = {
+    "image_02": dict(
+        xi=2.2134047507854890e00, k1=1.6798235660113681e-02, k2=1.6548773243373522e00,
+        p1=4.2223943394772046e-04, p2=4.2462134260997584e-04, gamma1=1.3363220825849971e03,
+        gamma2=1.3357883350012958e03, u0=7.1694323510126321e02, v0=7.0576498308221585e02,
+    ),
+    "image_03": dict(
+        xi=2.5535139132482758e00, k1=4.9370396274089505e-02, k2=4.5068455478645308e00,
+        p1=1.3477698472982495e-03, p2=-7.0340482615055284e-04, gamma1=1.4854388981875156e03,
+        gamma2=1.4849477411748708e03, u0=6.9888316784030962e02, v0=6.9814541887723055e02,
+    ),
+}  # fmt: skip
+
+
+def _mei_pixel(c: dict, X: float, Y: float, Z: float, tangential: bool = True) -> tuple[float, float]:
+    """One pixel of the unified model (Mei and Rives, ICRA 2007), written out scalar by scalar."""
+    norm = math.sqrt(X * X + Y * Y + Z * Z)
+    xs, ys, zs = X / norm, Y / norm, Z / norm  # onto the unit sphere
+    mx, my = xs / (zs + c["xi"]), ys / (zs + c["xi"])  # from the point xi above the centre onto z = 1
+    rho2 = mx * mx + my * my
+    radial = 1.0 + c["k1"] * rho2 + c["k2"] * rho2 * rho2
+    dx = 2.0 * c["p1"] * mx * my + c["p2"] * (rho2 + 2.0 * mx * mx) if tangential else 0.0
+    dy = c["p1"] * (rho2 + 2.0 * my * my) + 2.0 * c["p2"] * mx * my if tangential else 0.0
+    xd, yd = mx * radial + dx, my * radial + dy
+    return c["gamma1"] * xd + c["u0"], c["gamma2"] * yd + c["v0"]  # no skew (KITTI-360 has none)
+
+
+MEI_TEST_POINTS = np.array(
+    [
+        [0.0, 0.0, 4.0],  # on the optical axis: the principal point
+        [1.0, 0.0, 1.0],  # 45 degrees right
+        [0.0, -3.0, 3.0],  # 45 degrees up
+        [-2.0, 1.5, 3.0],
+        [0.3, -0.8, 0.2],  # 77 degrees off axis
+        [5.0, 5.0, 0.4],  # 87 degrees off axis, near the lens circle
+        [-12.0, -1.0, 30.0],
+    ]
+)
+
+
+@pytest.mark.parametrize("name", ["image_02", "image_03"])
+def test_mei_projection_gives_the_published_models_pixels(tmp_path, name):
+    """KITTI-360's own fisheye calibration, read from its yaml, projects points to the pixels of Mei's model."""
+    c = K360_PUBLISHED_MEI[name]
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(
+        f"%YAML:1.0\n---\nmodel_type: MEI\ncamera_name: {name}\nimage_width: 1400\nimage_height: 1400\n"
+        f"mirror_parameters:\n   xi: {c['xi']:.16e}\n"
+        "distortion_parameters:\n" + "".join(f"   {k}: {c[k]:.16e}\n" for k in ("k1", "k2", "p1", "p2"))
+        + "projection_parameters:\n" + "".join(f"   {k}: {c[k]:.16e}\n" for k in ("gamma1", "gamma2", "u0", "v0"))
+    )  # fmt: skip
+    mei = read_mei_yaml(path)
+    uv, valid = mei.project(MEI_TEST_POINTS)
+    expected = np.array([_mei_pixel(c, *p) for p in MEI_TEST_POINTS])
+    np.testing.assert_allclose(uv, expected, rtol=0, atol=1e-6)
+    assert valid.all()  # all inside the 1400 x 1400 image
+    np.testing.assert_allclose(uv[0], [c["u0"], c["v0"]], atol=1e-9)
+    # 45 degrees right of the axis: x_s = z_s = 1/sqrt(2), so m = (1/sqrt(2)) / (1/sqrt(2) + xi), about 0.24
+    m = 1.0 / (1.0 + c["xi"] * np.sqrt(2.0))
+    u_45 = c["gamma1"] * (m * (1 + c["k1"] * m**2 + c["k2"] * m**4) + 3 * c["p2"] * m**2) + c["u0"]
+    v_45 = c["gamma2"] * c["p1"] * m**2 + c["v0"]
+    np.testing.assert_allclose(uv[1], [u_45, v_45], atol=1e-9)
+    # the tangential terms matter (0.33 px on these points for image_02, 0.76 px for image_03); kitti360scripts'
+    # cam2image leaves them out: with p1 = p2 = 0 the pixels are that radial-only formula's
+    radial_only = np.array([_mei_pixel(c, *p, tangential=False) for p in MEI_TEST_POINTS])
+    assert np.max(np.abs(uv - radial_only)) > 0.3
+    no_tangential = MeiIntrinsics(
+        c["xi"], c["k1"], c["k2"], 0.0, 0.0, *(c[k] for k in ("gamma1", "gamma2", "u0", "v0")), 1400, 1400
+    )
+    np.testing.assert_allclose(no_tangential.project(MEI_TEST_POINTS)[0], radial_only, rtol=0, atol=1e-6)
 
 
 def test_bad_mei_yaml(tmp_path):

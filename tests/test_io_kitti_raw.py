@@ -8,6 +8,7 @@ from pathlib import Path
 import kitti_fixtures as kf
 import numpy as np
 import pytest
+from test_io_oxts import check_signed_drive, signed_oxts_lines
 
 from geoloc.geometry import inv_T, make_T, rpy_to_R, transform_points
 from geoloc.io.kitti_common import KittiFormatError, format_kitti_timestamp, read_velodyne_txt
@@ -103,6 +104,18 @@ def test_fixture_drive(tmp_path):
     np.testing.assert_allclose(drive.ground_truth.T_world_body[:, 2, 3], m.up_m, atol=1e-9)
     np.testing.assert_allclose(drive.ground_truth.xy_yaw[:, 2], m.yaw_rad, atol=1e-12)
     np.testing.assert_allclose(drive.imu.accel_mps2[3], [0.3, 0.2, 9.84], atol=1e-12)
+
+
+def test_hand_made_oxts_give_the_documented_axes(tmp_path):
+    """Without ../shared/data: the drive reader's poses and IMU (body and level) of hand-made OXTS records."""
+    drive_dir = kf.write_kitti_raw_drive(tmp_path, n=2, cameras=(), lidar=False)
+    for i, line in enumerate(signed_oxts_lines()):
+        (drive_dir / "oxts" / "data" / f"{i:010d}.txt").write_text(line)
+    body = read_kitti_raw_drive(drive_dir)
+    level = read_kitti_raw_drive(drive_dir, oxts_imu_axes="level")
+    np.testing.assert_array_equal(body.rig.T_body_imu, np.eye(4))
+    np.testing.assert_allclose(body.ground_truth.T_world_body[0, :3, 3], 0.0, atol=1e-9)
+    check_signed_drive(body.ground_truth.T_world_body, body.imu, level.imu)
 
 
 def test_fixture_rig_projects_like_the_devkit(tmp_path):

@@ -104,6 +104,85 @@ def test_real_record_pose():
     assert abs(np.angle(np.exp(1j * (heading_rad - course_rad)))) < np.radians(2.0)
 
 
+# ---------------------------------------------------------------- hand-made records (no ../shared/data needed)
+
+G_MPS2 = 9.81
+ROLL, PITCH, YAW = 0.1, 0.05, 2.0  # left side up, front down, heading 115 degrees (north-west)
+SPEED_MPS, YAW_RATE_RADPS, DT = 8.0, 0.3, 0.1  # driving forward, turning left
+
+
+def signed_oxts_lines() -> list[str]:
+    """Two OXTS lines 0.1 s apart, from the meanings of dataformat.txt alone (no rotation matrix).
+
+    The vehicle drives forward at constant speed on level ground, rolled and pitched by constant angles, and turns
+    left at a constant yaw rate about the world's up axis. The up axis in body coordinates is
+    ``(-sin pitch, cos pitch sin roll, cos pitch cos roll)`` (front down: up is behind; left side up: up is to
+    the left), so at constant velocity the specific force is ``g`` times it and the body angular rate is the yaw
+    rate times it; in the level frame they are ``(0, 0, g)`` and ``(0, 0, yaw rate)``.
+    """
+    up_body = np.array([-np.sin(PITCH), np.cos(PITCH) * np.sin(ROLL), np.cos(PITCH) * np.cos(ROLL)])
+    lines = []
+    lat, lon = 49.0, 8.4
+    for k in range(2):
+        yaw = YAW + YAW_RATE_RADPS * DT * k
+        ve, vn = SPEED_MPS * np.cos(yaw), SPEED_MPS * np.sin(yaw)
+        values = [lat, lon, 110.0, ROLL, PITCH, yaw, vn, ve, SPEED_MPS, 0.0, 0.0]
+        values += [*(G_MPS2 * up_body), 0.0, 0.0, G_MPS2, *(YAW_RATE_RADPS * up_body), 0.0, 0.0, YAW_RATE_RADPS]
+        lines.append(" ".join(f"{v:.14g}" for v in values) + " 0.05 0.02 4 11 6 6 6\n")
+        # 0.8 m along the heading: north is the latitude's direction, east the longitude's (on a 6378137 m sphere,
+        # the east metres of a degree scaled by cos(latitude) as in the devkit's Mercator)
+        lat += np.degrees(SPEED_MPS * DT * np.sin(yaw) / 6378137.0)
+        lon += np.degrees(SPEED_MPS * DT * np.cos(yaw) / (6378137.0 * np.cos(np.radians(49.0))))
+    return lines
+
+
+def check_signed_drive(T_world_body: np.ndarray, body, level=None) -> None:
+    """The checks of :func:`test_hand_made_records_give_the_documented_axes` on a reader's poses and IMU."""
+    R0, R1 = T_world_body[0, :3, :3], T_world_body[1, :3, :3]
+    forward, left = R0[:, 0], R0[:, 1]
+    # yaw: east = 0, counter-clockwise; pitch > 0: front down; roll > 0: left side up
+    assert np.arctan2(forward[1], forward[0]) == pytest.approx(YAW, abs=1e-12)
+    assert forward[2] == pytest.approx(-np.sin(PITCH), abs=1e-12) and forward[2] < 0
+    assert left[2] == pytest.approx(np.cos(PITCH) * np.sin(ROLL), abs=1e-12) and left[2] > 0
+    # the body moves where its x axis points (vn, ve, and the positions from latitude and longitude)
+    step = T_world_body[1, :3, 3] - T_world_body[0, :3, 3]
+    np.testing.assert_allclose(step, SPEED_MPS * DT * np.array([np.cos(YAW), np.sin(YAW), 0.0]), atol=1e-4)
+    # the body-fixed accelerometer, rotated by the pose, reads gravity straight up
+    np.testing.assert_allclose(R0 @ body.accel_mps2[0], [0.0, 0.0, G_MPS2], atol=1e-12)
+    # the body-fixed gyro is the rotation between the two poses: R0^T R1 = Exp(w dt) (constant world rate)
+    dR = R0.T @ R1
+    sin_axis = np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]]) / 2.0
+    angle = np.arctan2(np.linalg.norm(sin_axis), (np.trace(dR) - 1.0) / 2.0)
+    np.testing.assert_allclose(sin_axis / np.sin(angle) * angle / DT, body.gyro_radps[0], atol=1e-12)
+    assert body.gyro_radps[0, 2] > 0  # a left turn
+    if level is not None:  # af al au / wf wl wu: gravity and the turn about the level frame's up axis
+        np.testing.assert_allclose(level.accel_mps2[0], [0.0, 0.0, G_MPS2], atol=1e-12)
+        np.testing.assert_allclose(level.gyro_radps[0], [0.0, 0.0, YAW_RATE_RADPS], atol=1e-12)
+
+
+def test_hand_made_records_give_the_documented_axes(tmp_path):
+    """Hand-made OXTS files (known roll, pitch, yaw, turn): reader poses and IMU axes have dataformat.txt's signs."""
+    oxts = tmp_path / "oxts"
+    (oxts / "data").mkdir(parents=True)
+    (oxts / "timestamps.txt").write_text("2011-09-26 13:02:25.000000000\n2011-09-26 13:02:25.100000000\n")
+    for i, line in enumerate(signed_oxts_lines()):
+        (oxts / "data" / f"{i:010d}.txt").write_text(line)
+    series = read_oxts_dir(oxts)
+    assert series.t_s[1] - series.t_s[0] == pytest.approx(DT, abs=1e-6)
+    T = oxts_to_poses(series.records, LocalFrame(anchor_from_oxts(series.records[0])))
+    np.testing.assert_allclose(T[0, :3, 3], 0.0, atol=1e-9)
+    body = imu_from_oxts(series.t_s, series.records, axes="body")
+    level = imu_from_oxts(series.t_s, series.records, axes="level")
+    check_signed_drive(T, body, level)
+    # the level frame is the body frame with roll and pitch removed: Ry(pitch) Rx(roll) (written out here)
+    cr, sr, cp, sp = np.cos(ROLL), np.sin(ROLL), np.cos(PITCH), np.sin(PITCH)
+    R_level_body = np.array([[cp, sp * sr, sp * cr], [0.0, cr, -sr], [-sp, cp * sr, cp * cr]])
+    np.testing.assert_allclose(R_level_body @ body.accel_mps2[0], level.accel_mps2[0], atol=1e-12)
+    np.testing.assert_allclose(R_level_body @ body.gyro_radps[0], level.gyro_radps[0], atol=1e-12)
+    # without the rotation the lateral accelerations differ by gravity * sin(roll)
+    assert body.accel_mps2[0, 1] - level.accel_mps2[0, 1] == pytest.approx(G_MPS2 * cp * sr, abs=1e-12)
+
+
 # ---------------------------------------------------------------- the conversion and its inverse
 
 

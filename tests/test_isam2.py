@@ -83,11 +83,17 @@ def test_isam2_tracks_a_simulated_drive_and_smoothing_helps():
     assert m_final.ape_mean_m < 0.8 * m_causal.ape_mean_m
     assert m_final.yaw_mean_deg < 0.3
     assert not est.fallbacks
-    # covariances: symmetric positive definite, and the errors mostly inside 3 sigma
+    # covariances: symmetric positive definite, neither too small nor too large (two-sided, as tests/test_batch.py):
+    # normalised estimation error squared near 1 per dimension (measured 0.67 for x, y and 0.67 for yaw; a
+    # covariance 4x too large gives 0.17, 4x too small 2.7), and the errors mostly inside 3 sigma
     assert np.all(np.linalg.eigvalsh(causal.cov_xy_yaw) > 0)
-    err = causal.xy_yaw[:, :2] - case.ground_truth.xy_yaw[np.searchsorted(case.ground_truth.t_s, causal.t_s), :2]
+    truth = case.ground_truth.xy_yaw[np.searchsorted(case.ground_truth.t_s, causal.t_s)]
+    err = causal.xy_yaw[:, :2] - truth[:, :2]
     d2 = np.einsum("ni,nij,nj->n", err, np.linalg.inv(causal.cov_xy_yaw[:, :2, :2]), err)
+    assert 0.5 < np.mean(d2) / 2.0 < 2.0
     assert np.mean(d2 < 11.8) > 0.9  # chi-square(2) 99.7%
+    yaw_err = np.angle(np.exp(1j * (causal.xy_yaw[:, 2] - truth[:, 2])))
+    assert 0.5 < np.mean(yaw_err**2 / causal.cov_xy_yaw[:, 2, 2]) < 2.0
 
 
 def test_window_stays_bounded():

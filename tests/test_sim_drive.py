@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from imu_drift import drift_is_consistent, drift_ratio, scaled_noise, strapdown_drift_cov
 
 from geoloc.aerial.tiles import TileSource
 from geoloc.geo import LocalFrame
@@ -211,21 +212,33 @@ def test_noise_free_imu_integrates_to_the_ground_truth_after_60_s(tmp_path):
     assert err.max() < 0.5
 
 
-@pytest.mark.slow
-def test_imu_dead_reckoning_with_default_noise_drifts_hundreds_of_metres_in_5_minutes():
-    """IMU-only dead reckoning is useless after 5 minutes (the paper saw over 300 m), yet not absurd.
-
-    With the KITTI figures read as continuous-time densities (geoloc.sim.imu), the gyroscope's angle random walk
-    tilts the integrated gravity: about 0.4 to 2 km after 5 minutes over seeds (median ~1.5 km); a unit slip by
-    sqrt(rate) or a missing gravity term would put it far outside these bounds.
-    """
+@pytest.fixture(scope="module")
+def town_drive_5_min():
     cfg = load_simulation_config("sim/default.yaml", ["seed=21", "duration_s=300", "town_overrides=[size_m=800]"])
     town = generate_town(cfg.seed, load_town_config(cfg.style, cfg.town_overrides))
-    _, motion = plan_drive(town, cfg)
+    return plan_drive(town, cfg)[1]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scale", [1.0, 10.0, 0.1])
+def test_imu_dead_reckoning_with_default_noise_drifts_hundreds_of_metres_in_5_minutes(town_drive_5_min, scale):
+    """IMU-only dead reckoning through the town drifts as the noise figures predict; 10x more or less is caught.
+
+    The paper saw over 300 m after 5 minutes. With the KITTI figures read as continuous-time densities
+    (geoloc.sim.imu), the gyroscope's angle random walk and bias tilt the integrated gravity: the linear error
+    propagation of tests/imu_drift.py along this drive predicts sigma ~770 m per horizontal axis (less than on a
+    random road: the body-fixed gyro bias averages out over the town's turns). The three seeds' drifts must be
+    within a factor 3 of it (RMS Mahalanobis per axis, measured 1.20); a unit slip (10x: 12.0, 0.1x: 0.12) or a
+    missing gravity term falls outside.
+    """
+    motion = town_drive_5_min
+    noise = ImuNoiseConfig()
+    cov = strapdown_drift_cov(motion, noise)[:2, :2]
+    assert 300.0 < np.sqrt(cov[0, 0]) < 2000.0  # hundreds of metres
     T_wi0 = motion.T_world_body[0]
     errors = []
     for seed in range(3):
-        imu = simulate_imu(motion, np.eye(4), ImuNoiseConfig(), np.random.default_rng(seed))
+        imu = simulate_imu(motion, np.eye(4), scaled_noise(noise, scale), np.random.default_rng(seed))
         strap = integrate_imu(imu, T_wi0, motion.velocity_world_mps[0])
-        errors.append(np.linalg.norm(strap.position_world_m[-1] - motion.position_world_m[-1]))
-    assert 100.0 < np.median(errors) < 5000.0, errors
+        errors.append(strap.position_world_m[-1, :2] - motion.position_world_m[-1, :2])
+    assert drift_is_consistent(np.array(errors), cov) == (scale == 1.0), (scale, drift_ratio(np.array(errors), cov))

@@ -1,9 +1,11 @@
 import numpy as np
 import pytest
+from imu_drift import GRAVITY_MPS2, drift_is_consistent, drift_ratio, scaled_noise, strapdown_drift_cov
 
 from geoloc.geometry import make_T, rpy_to_R
 from geoloc.sim.imu import ImuNoiseConfig, integrate_imu, simulate_imu, simulate_imu_with_bias, so3_exp
-from geoloc.sim.motion import random_drive_motion
+from geoloc.sim.motion import VehicleMotion, random_drive_motion
+from geoloc.types import ImuSamples
 
 
 @pytest.fixture(scope="module")
@@ -72,20 +74,90 @@ def test_turn_on_bias_and_rate():
         simulate_imu(motion, rate_hz=0.0)
 
 
-def test_dead_reckoning_drifts_with_default_noise():
-    motion = random_drive_motion(21, 300.0)
+@pytest.fixture(scope="module")
+def five_minutes():
+    return random_drive_motion(21, 300.0)
+
+
+def _strapdown_drifts(motion: VehicleMotion, noise: ImuNoiseConfig) -> np.ndarray:
+    """Final horizontal position error of IMU-only strapdown dead reckoning, for seeds 0, 1, 2: shape (3, 2)."""
     drift = []
     for seed in range(3):
-        imu = simulate_imu(motion, None, ImuNoiseConfig(), np.random.default_rng(seed))
+        imu = simulate_imu(motion, None, noise, np.random.default_rng(seed))
         r = integrate_imu(imu, motion.T_world_body[0], motion.velocity_world_mps[0])
-        drift.append(np.linalg.norm(r.position_world_m[-1, :2] - motion.position_world_m[-1, :2]))
-    # full 3-D strapdown: the attitude random walk of the gyro noise leaks gravity, hundreds of metres to km
-    # (the paper's planar IMU-only filter drifts less: tests/test_ekf.py)
-    assert 100.0 < np.median(drift) < 5000.0
+        drift.append(r.position_world_m[-1, :2] - motion.position_world_m[-1, :2])
+    return np.array(drift)
 
 
-def test_so3_exp_small_and_large_angles():
-    for phi in (np.array([1e-9, 0, 0]), np.array([0.3, -0.2, 1.0])):
+@pytest.mark.parametrize("scale", [1.0, 10.0, 0.1])
+def test_dead_reckoning_drift_is_the_one_the_noise_figures_predict(five_minutes, scale):
+    """5 min of strapdown drifts as the noise densities predict (sigma ~1 km); 10x more or less noise is caught."""
+    noise = ImuNoiseConfig()
+    cov = strapdown_drift_cov(five_minutes, noise)[:2, :2]
+    # full 3-D strapdown: the attitude random walk and the gyro bias tilt the integrated gravity; about 1 km per
+    # horizontal axis after 5 minutes (the paper's planar IMU-only filter drifts less: tests/test_ekf.py)
+    assert 500.0 < np.sqrt(cov[0, 0]) < 2000.0
+    drifts = _strapdown_drifts(five_minutes, scaled_noise(noise, scale))
+    # the configured noise: ratio ~1.35; 10x: ~13.5; 0.1x: ~0.135 (bounds 1/3 and 3)
+    assert drift_is_consistent(drifts, cov) == (scale == 1.0), (scale, drift_ratio(drifts, cov))
+
+
+def test_drift_model_matches_the_closed_form_at_rest():
+    """The drift covariance of tests/imu_drift.py at rest is the sum of the textbook integrated-noise terms."""
+    T = 200.0
+    t = np.linspace(0.0, T, 2001)
+    z = np.zeros((len(t), 3))
+    rest = VehicleMotion(t, z, z, z, np.tile([0.02, -0.03, 0.8], (len(t), 1)), z)
+    n = ImuNoiseConfig()
+    g = GRAVITY_MPS2
+    # k-fold integral of white noise: variance T^(2k-1) / ((k-1)!^2 (2k-1)); tilt errors enter through g
+    var = (
+        n.accel_noise_density_mps2_rthz**2 * T**3 / 3
+        + (n.accel_bias_sigma_mps2 * T**2 / 2) ** 2
+        + n.accel_bias_rw_mps2_rts**2 * T**5 / 20
+        + g**2 * n.gyro_noise_density_radps_rthz**2 * T**5 / 20
+        + (g * n.gyro_bias_sigma_radps * T**3 / 6) ** 2
+        + g**2 * n.gyro_bias_rw_radps_rts**2 * T**7 / 252
+    )
+    cov = strapdown_drift_cov(rest, n)
+    np.testing.assert_allclose(np.diag(cov)[:2], var, rtol=0.005)  # 0.1 s steps: 0.08% low
+    assert abs(cov[0, 1]) < 0.01 * var
+
+
+def _expm_series(phi: np.ndarray) -> np.ndarray:
+    """exp([phi]x) by its Taylor series (independent of Rodrigues' formula)."""
+    K = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
+    out, term = np.eye(3), np.eye(3)
+    for k in range(1, 60):
+        term = term @ K / k
+        out = out + term
+    return out
+
+
+def test_so3_exp_is_the_matrix_exponential():
+    """so3_exp is exp([phi]x) from tiny to near-pi angles, Rz(theta) about z, and batched (not the identity)."""
+    for phi in ([1e-9, 0.0, 0.0], [0.3, -0.2, 1.0], [2.0, 1.0, -2.2], [0.0, 0.0, -0.7], [1e-7, -2e-7, 3e-7]):
+        phi = np.array(phi)
         R = so3_exp(phi)
+        np.testing.assert_allclose(R, _expm_series(phi), atol=1e-12)
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
-        np.testing.assert_allclose(R @ phi, phi, atol=1e-12)
+        np.testing.assert_allclose(R @ phi, phi, atol=1e-12)  # the axis is fixed
+    c, s = np.cos(0.7), np.sin(0.7)
+    np.testing.assert_allclose(so3_exp(np.array([0.0, 0.0, 0.7])), [[c, -s, 0], [s, c, 0], [0, 0, 1]], atol=1e-15)
+    phis = np.random.default_rng(0).normal(0.0, 1.0, (4, 2, 3))
+    batch = so3_exp(phis)
+    assert batch.shape == (4, 2, 3, 3)
+    for idx in np.ndindex(4, 2):
+        np.testing.assert_allclose(batch[idx], _expm_series(phis[idx]), atol=1e-12)
+
+
+def test_constant_rate_integrates_to_the_exact_rotation():
+    """A constant rate w for 10 s turns the IMU by exp([w]x t) at every sample: 3.3 rad in all, about a tilted axis."""
+    w = np.array([0.05, -0.1, 0.3])
+    t = np.arange(1001) * 0.01
+    imu = ImuSamples(t, np.tile([0.0, 0.0, 9.81], (len(t), 1)), np.tile(w, (len(t), 1)))
+    R0 = rpy_to_R(0.1, -0.2, 0.5)
+    r = integrate_imu(imu, make_T(R0, np.zeros(3)), np.zeros(3))
+    for k in (1, 250, 1000):
+        np.testing.assert_allclose(r.R_world_imu[k], R0 @ _expm_series(w * t[k]), atol=1e-9)
+    assert np.linalg.norm(r.R_world_imu[-1] - R0) > 1.0  # far from where it started

@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
 
-from geoloc.geometry import rpy_to_R
 from geoloc.sim.motion import (
     SpeedProfileConfig,
     VehicleMotion,
@@ -104,12 +103,57 @@ def test_height_function_makes_grade_pitch():
     np.testing.assert_allclose((c.velocity_world_mps - a.velocity_world_mps) / 2e-4, b.accel_world_mps2, atol=1e-4)
 
 
+def _so3_exp_rows(phi: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula for rotation vectors of shape (N, 3), written here (not geoloc's)."""
+    th = np.linalg.norm(phi, axis=1)[:, None, None]
+    K = np.zeros((len(phi), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -phi[:, 2], phi[:, 1], -phi[:, 0]
+    K -= K.transpose(0, 2, 1)
+    # sin(t)/t and (1 - cos t)/t^2 = sinc(t/2)^2 / 2, finite at t = 0
+    return np.eye(3) + np.sinc(th / np.pi) * K + 0.5 * np.sinc(th / (2 * np.pi)) ** 2 * (K @ K)
+
+
+def test_poses_match_integrated_velocity_and_body_rate(drive):
+    """poses() at 10 Hz equal the integrals of the 100 Hz velocity and body angular velocity, and point along v."""
+    T = drive.at(drive.t_s[::10]).poses().T_world_body
+    assert T.shape == (len(drive.t_s[::10]), 4, 4)
+    dt = np.diff(drive.t_s)[:, None]
+    v, a = drive.velocity_world_mps, drive.accel_world_mps2
+    # positions: trapezoid rule with its end correction (exact to O(dt^4)) from the first position
+    dp = 0.5 * (v[1:] + v[:-1]) * dt - (a[1:] - a[:-1]) * dt**2 / 12
+    p = drive.position_world_m[0] + np.vstack([np.zeros((1, 3)), np.cumsum(dp, axis=0)])
+    np.testing.assert_allclose(T[:, :3, 3], p[::10], atol=1e-6)
+    # rotations: R' = R [w]x, stepped with the midpoint rate from the first pose only
+    w = drive.angular_velocity_body_radps
+    dR = _so3_exp_rows(0.5 * (w[1:] + w[:-1]) * dt)
+    R = [T[0, :3, :3]]
+    for step in dR:
+        R.append(R[-1] @ step)
+    R = np.array(R)[::10]
+    assert np.ptp(np.unwrap(drive.rpy_rad[:, 2])) > 2.0  # it turns: an identity rotation would not pass
+    np.testing.assert_allclose(T[:, :3, :3], R, atol=1e-5)
+    # physical axes: body x along the velocity (no side slip); a left turn (a_lat > 0) lifts the left side
+    # (body y axis up, roll > 0); braking dips the nose (body x axis down)
+    sub = drive.at(drive.t_s[::10])
+    vel, acc = sub.velocity_world_mps[:, :2], sub.accel_world_mps2[:, :2]
+    speed = np.linalg.norm(vel, axis=1)
+    moving = speed > 1.0
+    x_axis, y_axis = T[:, :3, 0], T[:, :3, 1]
+    cross = x_axis[:, 0] * vel[:, 1] - x_axis[:, 1] * vel[:, 0]
+    np.testing.assert_allclose(cross[moving] / speed[moving], 0.0, atol=1e-9)
+    assert np.all(np.sum(x_axis[moving, :2] * vel[moving], axis=1) > 0)
+    a_lat = (vel[:, 0] * acc[:, 1] - vel[:, 1] * acc[:, 0]) / np.maximum(speed, 1e-6)
+    a_long = np.sum(vel * acc, axis=1) / np.maximum(speed, 1e-6)
+    turning, braking = moving & (np.abs(a_lat) > 0.3), moving & (a_long < -0.3)
+    assert turning.sum() > 20 and braking.sum() > 20
+    assert np.all(np.sign(y_axis[turning, 2]) == np.sign(a_lat[turning]))
+    assert np.all(x_axis[braking, 2] < 0)
+
+
 def test_at_poses_and_interpolation(drive):
+    """at() at the sample times returns the samples; without the evaluator it interpolates closely."""
     sub = drive.at(drive.t_s[::10])
     np.testing.assert_allclose(sub.position_world_m, drive.position_world_m[::10], atol=1e-12)
-    poses = sub.poses()
-    assert poses.T_world_body.shape == (len(sub), 4, 4)
-    np.testing.assert_allclose(poses.T_world_body[:, :3, :3], rpy_to_R(*sub.rpy_rad.T), atol=1e-12)
     # without the evaluator, at() interpolates: close to exact on a 100 Hz grid
     plain = VehicleMotion(
         drive.t_s,

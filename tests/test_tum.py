@@ -1,3 +1,4 @@
+import gtsam
 import numpy as np
 import pytest
 
@@ -26,7 +27,6 @@ def test_round_trip(tmp_path):
 
 
 def test_quaternion_convention_matches_gtsam():
-    gtsam = pytest.importorskip("gtsam")
     for T in _random_poses(20, seed=1):
         q = gtsam.Rot3(T[:3, :3]).toQuaternion()
         ref = np.array([q.x(), q.y(), q.z(), q.w()])
