@@ -17,7 +17,7 @@ isam2:
       robust: none                    # 46 GPS fixes 10 s apart, no gross outliers: a kernel whitened by the fix's
                                       # 0.1 m discounts the good ones (the prediction is metres off between them)
     imu:
-      gyro_noise_density_radps_rthz: 2.0e-3  # 1.75e-4 (metadata) leaves roll/pitch residuals at 3-5 sigma
+      gyro_noise_density_radps_rthz: 2.0e-3  # the tuning half's pick (benchmarks/tune_kitti_profile.py)
       gyro_bias_rw_radps_rts: 1.0e-5
       accel_bias_rw_mps2_rts: 1.67e-4 # this IMU's figure (the default is 6x it)
     constraints:
@@ -35,7 +35,7 @@ batch:
     measurement:
       robust: none                    # as for isam2: the default Cauchy kernel ends at 3.7 m held-out (0.60 m without)
     imu:
-      gyro_noise_density_radps_rthz: 2.0e-3
+      gyro_noise_density_radps_rthz: 4.0e-3  # the tuning half's pick (benchmarks/tune_kitti_profile.py)
       gyro_bias_rw_radps_rts: 1.0e-5
       accel_bias_rw_mps2_rts: 1.67e-4
     constraints:
