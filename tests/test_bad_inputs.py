@@ -202,11 +202,22 @@ def _track(drive: Path, out: Path, *extra: str, estimator: str = "ekf") -> list[
     return ["track", str(drive), "--estimator", estimator, "--out", str(out), "--no-progress", *extra]
 
 
+@pytest.fixture(scope="module")
+def clean_outputs(tmp_path_factory) -> dict[str, Path]:
+    """A good run's output folder per estimator (made once), which a failed run must leave as it is."""
+    root = tmp_path_factory.mktemp("clean")
+    write_generic_drive(root / "drive", _drive())
+    outs = {}
+    for estimator in ("ekf", "isam2"):
+        outs[estimator] = root / estimator
+        assert main(_track(root / "drive", outs[estimator], estimator=estimator)) == 0
+    return outs
+
+
 @pytest.mark.parametrize("case", CASES, ids=lambda c: c.name)
-def test_bad_input(case: Case, drive_dir, tmp_path, caplog):
+def test_bad_input(case: Case, drive_dir, tmp_path, caplog, clean_outputs):
     out = tmp_path / "out"
-    code, _ = _run(_track(drive_dir, out, estimator=case.estimator), caplog)  # a good run, to survive a failed one
-    assert code == 0
+    shutil.copytree(clean_outputs[case.estimator], out)  # a good run's outputs, to survive a failed run
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     case.edit(drive_dir)
     code, text = _run(_track(drive_dir, out, *case.overrides, estimator=case.estimator), caplog)
