@@ -8,9 +8,10 @@ with honest sigmas 0.5 m and 0.5 deg. Rows (each derived from the same clean mea
 - ``bursts``: 2 s bursts of consecutive measurements all off by the same 5-30 m and 0-10 deg, 10 % of the time;
 - ``outage``: 30 s without measurements (starting at a random time in the middle of the drive).
 
-Columns: the IMU as the estimators' configs assume it (the simulator's KITTI-grade defaults), and with both bias
-random walks 10 times that. Every estimator runs with the shipped configs (configs/estimators/), as
-``geoloc compare`` runs them; ``KEY=VALUE`` overrides (as compare's) are for experiments and are recorded.
+Columns: the IMU as the estimators' configs assume it (the simulator's KITTI-grade defaults); with both bias
+random walks 10 times that; with the white-noise densities and the bias random walks all 5 times that. Every
+estimator runs with the shipped configs (configs/estimators/), as ``geoloc compare`` runs them; ``KEY=VALUE``
+overrides (as compare's) are for experiments and are recorded.
 
 Goals, in every cell (mean APE over the seeds): robust batch within 1.5x its clean APE (same column); no estimator
 diverges: its APE stays under 5 m wherever it has measurements, and inside an outage (where the error of dead
@@ -49,7 +50,8 @@ from runners._estimators import load_run_configs, run_configs  # noqa: E402
 ESTIMATORS = ("ekf", "isam2", "batch")
 LABELS = ("ekf", "isam2_online", "isam2_smoothed", "batch")
 ROW_NAMES = ("clean", "outliers", "bursts", "outage")
-COLUMNS = {"imu_as_configured": 1.0, "bias_rw_10x": 10.0}
+#: column -> (factor on the IMU's white-noise densities, factor on its bias random walks), against the configs'
+COLUMNS = {"imu_as_configured": (1.0, 1.0), "bias_rw_10x": (1.0, 10.0), "noise_and_bias_rw_5x": (5.0, 5.0)}
 RATE_HZ = 10.0
 SIGMA_XY_M = 0.5
 SIGMA_YAW_DEG = 0.5
@@ -59,12 +61,15 @@ OUTAGE_PROBABILITY = 0.9999  # the ellipse an outage's error must stay in ...
 MAX_OUTSIDE = 0.01  # ... at all but this share of the outage's epochs (worst seed)
 
 
-def make_drives(seed: int, duration_s: float, bias_rw_factor: float) -> dict:
-    """The four drives of one seed and IMU column: row -> (Drive, fault intervals)."""
+def make_drives(seed: int, duration_s: float, factors: tuple[float, float]) -> dict:
+    """The four drives of one seed and IMU column (``factors``: see :data:`COLUMNS`): row -> (Drive, faults)."""
     motion = random_drive_motion(seed=seed, duration_s=duration_s)
     base = ImuNoiseConfig()
+    noise_factor, bias_rw_factor = factors
     noise = replace(
         base,
+        accel_noise_density_mps2_rthz=base.accel_noise_density_mps2_rthz * noise_factor,
+        gyro_noise_density_radps_rthz=base.gyro_noise_density_radps_rthz * noise_factor,
         accel_bias_rw_mps2_rts=base.accel_bias_rw_mps2_rts * bias_rw_factor,
         gyro_bias_rw_radps_rts=base.gyro_bias_rw_radps_rts * bias_rw_factor,
     )
@@ -172,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
                     res["worst_recovery_s"] = max(rec) if rec else None
                 per_seed[col][row].append(cell)
                 print(
-                    f"{col:<18} seed {seed:<4} {row:<9} "
+                    f"{col:<22} seed {seed:<4} {row:<9} "
                     + "  ".join(f"{k} {cell[k]['ape_mean_m']:.3f}" for k in LABELS)
                     + f"  ({time.perf_counter() - t0:.0f} s)",
                     flush=True,
@@ -224,12 +229,12 @@ def main(argv: list[str] | None = None) -> int:
                 checks[p + f"recovery <= {RECOVERY_S:g} s"] = worst <= RECOVERY_S
 
     print(f"\nmean APE [m] over seeds {seeds} (max APE in brackets), default configuration:")
-    head = f"{'column':<18}{'row':<10}" + "".join(f"{k:>22}" for k in LABELS) + f"{'recovery_s':>12}"
+    head = f"{'column':<22}{'row':<10}" + "".join(f"{k:>22}" for k in LABELS) + f"{'recovery_s':>12}"
     print(head + "\n" + "-" * len(head))
     for col in columns:
         for row in rows:
             c = cells[col][row]
-            line = f"{col:<18}{row:<10}" + "".join(
+            line = f"{col:<22}{row:<10}" + "".join(
                 f"{c[k]['ape_mean_m']:>13.3f} ({c[k]['ape_max_m']:>5.2f})" for k in LABELS
             )
             rec = [c[k]["worst_recovery_s"] for k in LABELS if c[k]["worst_recovery_s"] is not None]
