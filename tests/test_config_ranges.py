@@ -173,8 +173,10 @@ def test_load_config_checks_ranges_and_names_the_source(tmp_path):
     f.write_text("leaf:\n  p: 1.5\n")
     with pytest.raises(ConfigError, match=r"c\.yaml: leaf\.p=1\.5: must be in \(0, 1\)"):
         load_config(_Root, f)
-    with pytest.raises(ConfigError, match=r"^overrides: leaf\.lag_s=-3\.0: must be >= 0"):
+    with pytest.raises(ConfigError, match=r"^overrides \['leaf\.lag_s=-3'\]: leaf\.lag_s=-3\.0: must be >= 0"):
         load_config(_Root, None, ["leaf.lag_s=-3"])
+    with pytest.raises(ConfigError, match=r"^overrides \['start\.leaf\.lag_s=-3'\]: start\.leaf\.lag_s=-3\.0"):
+        load_config(_Root, None, ["leaf.lag_s=-3"], name="start")
     both = r"c\.yaml with overrides \['rate_hz=0', 'leaf\.p=0\.5'\]: rate_hz=0\.0: must be > 0"
     with pytest.raises(ConfigError, match=both):
         load_config(_Root, f, ["rate_hz=0", "leaf.p=0.5"])
