@@ -8,6 +8,8 @@ with ``python tests/test_bad_inputs.py > docs/bad_inputs.md`` (a test checks tha
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import logging
 import os
@@ -370,6 +372,7 @@ def test_imu_checks_accept_a_real_vehicle_imu():
 
 def test_docs_table_lists_every_case():
     text = DOC.read_text()
+    assert text.startswith("# Bad inputs"), "docs/bad_inputs.md: regenerate it (python tests/test_bad_inputs.py)"
     for case in CASES:
         assert f"`{case.name}`" in text, f"docs/bad_inputs.md lacks the case {case.name}"
 
@@ -388,7 +391,8 @@ def _markdown() -> str:
             logging.getLogger().addHandler(handler)
             logging.getLogger().setLevel(logging.INFO)
             try:
-                code = main(_track(drive, Path(tmp) / "out", *case.overrides, estimator=case.estimator))
+                with contextlib.redirect_stdout(io.StringIO()):  # the error tables are not part of the message
+                    code = main(_track(drive, Path(tmp) / "out", *case.overrides, estimator=case.estimator))
             finally:
                 logging.getLogger().removeHandler(handler)
             said = [r for r in handler.records if r.levelno >= logging.WARNING]
