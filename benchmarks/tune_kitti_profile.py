@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.io.gtsam_kitti import gtsam_kitti_drive  # noqa: E402
-from geoloc.types import Drive, PoseSeries  # noqa: E402
+from geoloc.types import Drive  # noqa: E402
 from runners._estimators import load_profile, load_run_configs, run_configs  # noqa: E402
 
 PROFILE = "gtsam_kitti"
@@ -42,14 +42,7 @@ def half(drive: Drive, first: bool) -> Drive:
     t0, t1 = float(drive.imu.t_s[0]), float(drive.imu.t_s[-1])
     mid = 0.5 * (t0 + t1)
     lo, hi = (t0, mid) if first else (mid, t1 + 1.0)
-    gt = drive.ground_truth
-    keep = (gt.t_s >= lo) & (gt.t_s < hi)
-    return Drive(
-        name=f"{drive.name}_{'first' if first else 'second'}_half",
-        imu=drive.imu.slice_time(lo, hi),
-        ground_truth=PoseSeries(gt.t_s[keep], gt.T_world_body[keep]),
-        measurements=tuple(m for m in drive.measurements if lo <= m.t_s < hi),
-    )
+    return drive.slice_time(lo, hi, f"{drive.name}_{'first' if first else 'second'}_half")
 
 
 def held_out_rmse(drive: Drive, overrides: list[str]) -> dict[str, float]:

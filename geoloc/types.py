@@ -436,3 +436,21 @@ class Drive:
     anchor: GeoAnchor | None = None
     measurements: tuple[PoseMeasurement, ...] = ()
     root: Path | None = None
+
+    def slice_time(self, t0_s: float, t1_s: float, name: str | None = None) -> Drive:
+        """The part of the drive with ``t0_s <= t < t1_s`` (frames, IMU, ground truth, measurements), a drive of its
+        own; calibration, anchor and root are kept."""
+        gt = self.ground_truth
+        if gt is not None:
+            keep = (gt.t_s >= t0_s) & (gt.t_s < t1_s)
+            gt = PoseSeries(gt.t_s[keep], gt.T_world_body[keep])
+        return Drive(
+            name=name or f"{self.name}[{t0_s:.3f}, {t1_s:.3f})",
+            frames=tuple(f for f in self.frames if t0_s <= f.t_s < t1_s),
+            imu=None if self.imu is None else self.imu.slice_time(t0_s, t1_s),
+            rig=self.rig,
+            ground_truth=gt,
+            anchor=self.anchor,
+            measurements=tuple(m for m in self.measurements if t0_s <= m.t_s < t1_s),
+            root=self.root,
+        )

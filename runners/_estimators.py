@@ -34,6 +34,7 @@ import numpy as np
 from geoloc.config import load_config
 from geoloc.estimation.interface import Estimator, InitialState, Trajectory, run_estimator
 from geoloc.estimation.validate import ValidationConfig, validate_inputs
+from geoloc.geometry import T_from_xy_yaw
 from geoloc.metrics import MetricsConfig, TrajectoryMetrics, evaluate_trajectory
 from geoloc.types import Drive, ImuSamples, PoseMeasurement, PoseSeries
 
@@ -426,8 +427,6 @@ def _start_from_measurements(
             )
         d = far[0].xy_m - m0.xy_m
         yaw, cov[2, 2] = float(np.arctan2(d[1], d[0])), np.deg2rad(start.sigma_yaw_deg) ** 2
-    from geoloc.geometry import T_from_xy_yaw
-
     return float(m0.t_s), T_from_xy_yaw(m0.xy_m[0], m0.xy_m[1], yaw, 0.0), cov
 
 

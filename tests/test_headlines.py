@@ -22,23 +22,10 @@ from geoloc.types import Drive, PoseMeasurement, PoseSeries
 from runners._estimators import load_run_configs, prepare_inputs, run_configs
 
 
-def _cut(drive: Drive, duration_s: float) -> Drive:
-    """The drive's first ``duration_s`` seconds (from its IMU's first sample)."""
-    t0 = float(drive.imu.t_s[0])
-    t1 = t0 + duration_s
-    gt = drive.ground_truth
-    keep = gt.t_s < t1
-    return Drive(
-        name=f"{drive.name}_first{duration_s:g}s",
-        imu=drive.imu.slice_time(t0, t1),
-        ground_truth=PoseSeries(gt.t_s[keep], gt.T_world_body[keep]),
-        measurements=tuple(m for m in drive.measurements if m.t_s < t1),
-    )
-
-
 @lru_cache(maxsize=1)
 def _kitti_runs():
-    drive = _cut(gtsam_kitti_drive(every_n=10), 150.0)
+    full = gtsam_kitti_drive(every_n=10)
+    drive = full.slice_time(float(full.imu.t_s[0]), float(full.imu.t_s[0]) + 150.0)
     cfg = load_run_configs(("isam2", "batch"), [], "gtsam_kitti")
     _, runs = run_configs(drive, cfg, progress=False)
     return {r.label: r for r in runs}

@@ -101,3 +101,18 @@ def test_config_post_init_errors_name_the_file(tmp_path):
     f.write_text("rate_hz: -1.0\n")
     with pytest.raises(ConfigError, match=r"c\.yaml.*rate_hz=-1.0: must be positive"):
         load_config(_Checked, f)
+
+
+def test_drive_slice_time_keeps_every_stream_inside_the_interval():
+    import numpy as _np
+
+    from geoloc.types import Drive, ImuSamples, PoseMeasurement, PoseSeries
+
+    t = _np.arange(0.0, 10.0, 0.5)
+    imu = ImuSamples(t, _np.zeros((len(t), 3)) + [0, 0, 9.81], _np.zeros((len(t), 3)))
+    gt = PoseSeries(t, _np.repeat(_np.eye(4)[None], len(t), axis=0))
+    meas = tuple(PoseMeasurement(float(s), _np.zeros(2), None, _np.eye(2)) for s in t[::4])
+    part = Drive(name="d", imu=imu, ground_truth=gt, measurements=meas).slice_time(2.0, 6.0)
+    assert part.imu.t_s[0] == 2.0 and part.imu.t_s[-1] == 5.5
+    assert list(part.ground_truth.t_s) == list(t[(t >= 2.0) & (t < 6.0)])
+    assert [m.t_s for m in part.measurements] == [2.0, 4.0]

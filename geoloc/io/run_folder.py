@@ -24,15 +24,12 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from geoloc.io.atomic import write_json_atomic
+from geoloc.io.atomic import _UMASK, write_json_atomic
 
 __all__ = ["MANIFEST", "OutputFolderError", "OutputFolder", "output_folder"]
 
 #: the file that marks a folder as the output of one geoloc run
 MANIFEST = "geoloc_run.json"
-
-_UMASK = os.umask(0)
-os.umask(_UMASK)
 
 
 class OutputFolderError(ValueError):
