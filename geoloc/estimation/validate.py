@@ -315,16 +315,16 @@ def _check_imu(imu: ImuSamples, cfg: ValidationConfig, source: str) -> tuple[Imu
     warnings: list[str] = []
     t, acc, gyr = imu.t_s, imu.accel_mps2, imu.gyro_radps
     # timestamps in another unit: the median spacing against the rates vehicle IMUs have
-    dt = float(np.median(np.diff(t)))
+    dt_s = float(np.median(np.diff(t)))
     lo_hz, hi_hz = cfg.imu_rate_range_hz
-    if not lo_hz <= 1.0 / dt <= hi_hz:
+    if not lo_hz <= 1.0 / dt_s <= hi_hz:
         unit = ""
         for name, factor in (("milliseconds", 1e-3), ("microseconds", 1e-6), ("nanoseconds", 1e-9)):
-            if lo_hz <= 1.0 / (dt * factor) <= hi_hz:
-                unit = f"; timestamps in {name}? (at {1.0 / (dt * factor):.0f} Hz they would be)"
+            if lo_hz <= 1.0 / (dt_s * factor) <= hi_hz:
+                unit = f"; timestamps in {name}? (at {1.0 / (dt_s * factor):.0f} Hz they would be)"
                 break
         raise InputError(
-            f"{source}: median sample spacing {dt:.6g} s ({1.0 / dt:.4g} Hz) is outside the IMU rates "
+            f"{source}: median sample spacing {dt_s:.6g} s ({1.0 / dt_s:.4g} Hz) is outside the IMU rates "
             f"{lo_hz:g}-{hi_hz:g} Hz (validation.imu_rate_range_hz){unit}; geoloc expects seconds"
         )
     # values no vehicle IMU reports: isolated ones repaired, many an error
@@ -350,26 +350,26 @@ def _check_imu(imu: ImuSamples, cfg: ValidationConfig, source: str) -> tuple[Imu
         acc, gyr = _replace(acc, gyr, bad)
         repaired = np.flatnonzero(bad)
     # gravity: the median magnitude of the specific force over the drive
-    g_med = float(np.median(np.linalg.norm(acc, axis=1)))
+    g_med_mps2 = float(np.median(np.linalg.norm(acc, axis=1)))
     g_lo, g_hi = cfg.gravity_range_mps2
-    if not g_lo <= g_med <= g_hi:
-        if 0.8 <= g_med <= 1.2:
+    if not g_lo <= g_med_mps2 <= g_hi:
+        if 0.8 <= g_med_mps2 <= 1.2:
             cause = "the accelerometer looks like it is in g: multiply by 9.80665"
-        elif g_med < 2.0:
+        elif g_med_mps2 < 2.0:
             cause = "gravity looks removed: geoloc needs the specific force, about +9.81 m/s^2 up at rest"
         else:
             cause = "another unit (ft/s^2: multiply by 0.3048), or a scale error"
         raise InputError(
-            f"{source}: median |accel| over the drive is {g_med:.3f} m/s^2, expected gravity, "
+            f"{source}: median |accel| over the drive is {g_med_mps2:.3f} m/s^2, expected gravity, "
             f"{g_lo:g}-{g_hi:g} m/s^2 (validation.gravity_range_mps2); {cause}"
         )
     # deg/s: a vehicle's angular rate stays far below a few rad/s nearly all the time
-    w99 = float(np.percentile(np.linalg.norm(gyr, axis=1), 99))
-    if w99 > cfg.max_typical_gyro_radps:
+    w99_radps = float(np.percentile(np.linalg.norm(gyr, axis=1), 99))
+    if w99_radps > cfg.max_typical_gyro_radps:
         raise InputError(
-            f"{source}: 99th percentile of |gyro| is {w99:.3f} rad/s, above the {cfg.max_typical_gyro_radps:g} "
+            f"{source}: 99th percentile of |gyro| is {w99_radps:.3f} rad/s, above the {cfg.max_typical_gyro_radps:g} "
             f"rad/s a vehicle turns at (validation.max_typical_gyro_radps); the angular rate looks like deg/s: "
-            f"multiply by pi/180 ({np.deg2rad(w99):.3f} rad/s)"
+            f"multiply by pi/180 ({np.deg2rad(w99_radps):.3f} rad/s)"
         )
     # isolated spikes inside the range
     spike = (np.abs(acc - _rolling_median(acc)).max(axis=1) > cfg.spike_accel_mps2) | (
@@ -440,17 +440,17 @@ def _check_positions(t_s: np.ndarray, xy_m: np.ndarray, cfg: ValidationConfig, s
             f"+-180: they look like degrees (latitude/longitude); geoloc needs metres in a local east-north-up "
             f"frame (geoloc convert, or geoloc.geo's projection)"
         )
-    speed = float(np.median(step_m / dt_s))
-    if speed > cfg.max_speed_mps:
+    speed_mps = float(np.median(step_m / dt_s))
+    if speed_mps > cfg.max_speed_mps:
         raise InputError(
-            f"{source}: median speed between consecutive positions is {speed:.4g} m/s, above "
+            f"{source}: median speed between consecutive positions is {speed_mps:.4g} m/s, above "
             f"{cfg.max_speed_mps:g} m/s (validation.max_speed_mps); positions in another unit (mm, cm, feet) "
             f"or timestamps in another unit?"
         )
-    far = float(np.abs(xy_m).max())
-    if far > cfg.max_local_coordinate_m:
+    far_m = float(np.abs(xy_m).max())
+    if far_m > cfg.max_local_coordinate_m:
         return [
-            f"{source}: coordinates up to {far:.4g} m from the world frame's origin: this looks like UTM or another "
+            f"{source}: coordinates up to {far_m:.4g} m from the world frame's origin: this looks like UTM or another "
             f"projected frame, not a local frame around the drive (validation.max_local_coordinate_m); float32 "
             f"stages (aerial crops, the networks) lose precision there; a local origin near the drive avoids it"
         ]
@@ -466,11 +466,11 @@ def _check_against_ground_truth(
         return
     xy = np.array([m.xy_m for m in measurements])[inside]
     gt_xy = np.stack([np.interp(t[inside], gt.t_s, gt.T_world_body[:, i, 3]) for i in (0, 1)], axis=1)
-    off = float(np.median(np.linalg.norm(xy - gt_xy, axis=1)))
-    if off > cfg.max_measurement_offset_m:
-        d = np.median(xy - gt_xy, axis=0)
+    offset_m = float(np.median(np.linalg.norm(xy - gt_xy, axis=1)))
+    if offset_m > cfg.max_measurement_offset_m:
+        d_m = np.median(xy - gt_xy, axis=0)
         raise InputError(
-            f"{source}: the measurements lie a median {off:.4g} m from the ground truth at the same times "
-            f"(offset east {d[0]:+.4g} m, north {d[1]:+.4g} m; validation.max_measurement_offset_m): they and the "
+            f"{source}: the measurements lie a median {offset_m:.4g} m from the ground truth at the same times "
+            f"(offset east {d_m[0]:+.4g} m, north {d_m[1]:+.4g} m; validation.max_measurement_offset_m): they and the "
             f"ground truth are in different frames (UTM and local, or another origin)"
         )
