@@ -21,8 +21,9 @@ The ratios are reported, not checked: the 0.70 m target is absolute (it was not 
 and the exit status is as before.
 
 Config: the profile configs/profiles/gtsam_kitti.yaml, the one that ``geoloc compare DRIVE --profile gtsam_kitti``
-applies (reasons in docs/estimators.md): gyroscope density 2e-3 instead of the metadata's 1.75e-4, height prior 1 m,
-loose non-holonomic constraint in batch, GPS sigma 0.1 m, initial velocity unknown. The logs' GPS is also the ground
+applies (reasons in docs/estimators.md): gyroscope density 4e-3 instead of the default 5.25e-4, the IMU's own
+accelerometer bias walk, height prior 1 m, attitude prior 0.02 rad, no robust kernel, no gate online, GPS sigma
+0.1 m, initial velocity unknown. The logs' GPS is also the ground
 truth, so the floor of the held-out error is the GPS noise. The same table from the command line (without the peer):
 
     geoloc convert gtsam-kitti --out runs/kitti --every-n 10

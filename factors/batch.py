@@ -156,14 +156,15 @@ class BatchSmoother(Estimator):
     # ------------------------------------------------------------------ smoothing
 
     def smooth(self, initial_values: gtsam.Values | None = None) -> BatchResult:
-        """Builds the graph of every epoch and optimises it (and the non-holonomic refreezing passes).
+        """Builds the graph of every epoch and optimises it, then ``batch.relinearize_passes`` times rebuilds it
+        around the solution (the factors frozen where they are made) and optimises again from there.
 
         With ``batch.optimizer=gnc`` the first pass is graduated non-convexity over the plain (Gaussian)
         measurement factors, every other factor a known inlier; the measurements it ends up rejecting (weight
         below 1/2) are left out of the later passes, which run LM with the configured kernel.
         """
         values = initial_values if initial_values is not None else self._initial_values()
-        passes = 1 + (self.cfg.batch.nonholonomic_passes if self.cfg.graph.constraints.nonholonomic else 0)
+        passes = 1 + self.cfg.batch.relinearize_passes
         t_opt = t_build = 0.0
         per_pass: list[int] = []
         self._gnc_outliers = set()
@@ -250,9 +251,14 @@ class BatchSmoother(Estimator):
         meas_idx: dict[int, int] = {}
         for k in range(1, len(self._t_s)):
             ref = state_from_values(linearisation, k, self._t_s[k]) if linearisation is not None else self._guess[k]
+            prev = (
+                state_from_values(linearisation, k - 1, self._t_s[k - 1])
+                if linearisation is not None
+                else self._guess[k - 1]
+            )
             m = self._measurements[k] if k not in self._gnc_outliers else None
             before = graph.size()
-            graph.push_back(self._builder.epoch(k, self._pims[k], m, ref, robust=not plain))
+            graph.push_back(self._builder.epoch(k, self._pims[k], m, ref, prev, robust=not plain))
             if m is not None:
                 meas_idx[before + 1] = k  # GraphBuilder.epoch: IMU factor, then the measurement factor
         return graph, meas_idx

@@ -25,8 +25,9 @@ __all__ = [
 
 @dataclass
 class ImuPreintegrationConfig:
-    """IMU noise as the estimator assumes it (defaults: the KITTI OXTS RT3003 white-noise figures of gtsam's example
-    data; the bias random walks 6x and 3.4x its figures, so that IMUs whose bias wanders more are still tracked).
+    """IMU noise as the estimator assumes it (defaults: 3x the KITTI OXTS RT3003 white-noise figures of gtsam's
+    example data and 6x and 3.4x its bias random walks, so that IMUs noisier than their datasheet are still
+    tracked; docs/estimators.md).
 
     Attributes:
         accel_noise_density_mps2_rthz: accelerometer white-noise density, (m/s^2)/sqrt(Hz).
@@ -50,8 +51,8 @@ class ImuPreintegrationConfig:
         "max_gap_s": ">=0",
     }
 
-    accel_noise_density_mps2_rthz: float = 0.01
-    gyro_noise_density_radps_rthz: float = 0.000175
+    accel_noise_density_mps2_rthz: float = 0.03
+    gyro_noise_density_radps_rthz: float = 5.25e-4
     accel_bias_rw_mps2_rts: float = 1.0e-3
     gyro_bias_rw_radps_rts: float = 1.0e-5
     integration_noise_density_mps_rthz: float = 1e-4
@@ -113,9 +114,13 @@ class ConstraintConfig:
     Attributes:
         z_sigma_m: per-epoch prior keeping the height near the initial height (0 disables it).
         roll_pitch_sigma_rad: per-epoch prior keeping the body z axis near world up (0 disables it).
-        nonholonomic: add the no-sideways/no-vertical body velocity constraint at every epoch.
-        lateral_sigma_mps: sigma of the sideways body velocity.
-        vertical_sigma_mps: sigma of the vertical body velocity.
+        nonholonomic: add the no-sideways/no-vertical body motion constraint at every epoch.
+        nonholonomic_form: ``chord`` (a ``BetweenFactorPose3`` between consecutive poses: the translation runs
+            along the chord that bisects the relative rotation, in the poses' own frames) or ``velocity`` (a prior
+            on the world velocity across the *predicted* heading, frozen when made; batch refreezes it).
+        lateral_sigma_mps: sigma of the sideways body velocity (the chord's sideways sigma is it times the
+            epoch interval).
+        vertical_sigma_mps: sigma of the vertical body velocity (likewise).
     """
 
     RANGES: ClassVar[dict[str, str]] = {
@@ -128,6 +133,7 @@ class ConstraintConfig:
     z_sigma_m: float = 5.0
     roll_pitch_sigma_rad: float = 0.1
     nonholonomic: bool = True
+    nonholonomic_form: str = "chord"
     lateral_sigma_mps: float = 0.1
     vertical_sigma_mps: float = 0.1
 
@@ -203,7 +209,10 @@ class BatchConfig:
         max_iterations: LM iterations.
         relative_error_tol: LM stopping criterion.
         covariance: compute marginal covariances of every pose (Marginals; the slow part on long drives).
-        nonholonomic_passes: with the non-holonomic constraint, re-linearise its frozen directions this many times.
+        relinearize_passes: rebuild the factors that are frozen where they are made around the solution and
+            solve again this many times: the measurement factors' unmeasured height and attitude (taken from the
+            initial guess, whose IMU-integrated height drifts; through a pitched pose that leaks into x and y) and
+            the ``velocity`` form's non-holonomic directions.
         initialization: where LM starts: ``gated_ekf`` (the IMU prediction moved to the state of an EKF run
             alongside, whose chi-square gate keeps outliers out of the start: docs/estimators.md), or
             ``measurements`` (the IMU prediction moved to every measurement, outliers included).
@@ -214,13 +223,13 @@ class BatchConfig:
     RANGES: ClassVar[dict[str, str]] = {
         "max_iterations": ">=1",
         "relative_error_tol": ">=0",
-        "nonholonomic_passes": ">=0",
+        "relinearize_passes": ">=0",
     }
 
     max_iterations: int = 100
     relative_error_tol: float = 1e-5
     covariance: bool = True
-    nonholonomic_passes: int = 1
+    relinearize_passes: int = 1
     initialization: str = "gated_ekf"
     optimizer: str = "lm"
 

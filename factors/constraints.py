@@ -7,10 +7,15 @@ Documented choice (docs/estimators.md):
   metres of real slope to the IMU.
 - Roll and pitch: an ``AttitudeFactorPose3`` at every epoch (body z axis near world up, 2-D error in rad). Gravity
   already makes them observable; the prior only bounds them when the vehicle is at rest or the IMU is poor.
-- Non-holonomic (optional): a ``PriorFactorVector`` of zero on the world velocity with information only along the
-  body's lateral and vertical axes of the predicted pose (their directions are frozen when the factor is made,
-  since no built-in factor couples a Pose3 and a velocity this way; the heading error of the prediction, about a
-  degree, turns into a small lateral bias). Batch smoothing refreezes the directions around its solution.
+- Non-holonomic (default on), two forms:
+
+  - ``chord`` (default): a ``BetweenFactorPose3`` between consecutive poses whose information lies only across
+    the chord that bisects their relative rotation (the path of constant curvature), in the poses' own frames.
+    Nothing is frozen in the world, so a heading error of the prediction costs nothing (on the KITTI logs with a
+    fix every 10 s the prediction's heading is degrees off, and the velocity form then pulls the track sideways).
+  - ``velocity``: a ``PriorFactorVector`` of zero on the world velocity with information only along the body's
+    lateral and vertical axes of the predicted pose (frozen when the factor is made, since no built-in factor
+    couples a Pose3 and a velocity this way). Batch smoothing refreezes the directions around its solution.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import numpy as np
 from factors.config import ConstraintConfig
 from factors.noise import diagonal_sigmas
 
-__all__ = ["height_prior", "attitude_prior", "nonholonomic_prior", "LOOSE_SIGMA"]
+__all__ = ["height_prior", "attitude_prior", "nonholonomic_prior", "nonholonomic_chord", "LOOSE_SIGMA"]
 
 #: sigma of the unconstrained directions (m for positions, m/s for velocities)
 LOOSE_SIGMA = 1e3
@@ -52,3 +57,32 @@ def nonholonomic_prior(velocity_key: int, R_world_body: np.ndarray, cfg: Constra
         + np.eye(3) / LOOSE_SIGMA**2
     )
     return gtsam.PriorFactorVector(velocity_key, np.zeros(3), gtsam.noiseModel.Gaussian.Information(info))
+
+
+def nonholonomic_chord(
+    key_prev: int, key: int, R_prev_cur: np.ndarray, chord_m: float, dt_s: float, cfg: ConstraintConfig
+) -> gtsam.BetweenFactorPose3:
+    """No sideways or vertical motion between two poses, in their own frames (no world direction is frozen).
+
+    A vehicle on an arc of constant curvature moves along the chord that bisects its relative rotation: in the
+    frame of the earlier pose, the translation to the later one is ``chord_m * H @ e_x`` with ``H`` the half of
+    ``R_prev_cur``. The factor is a ``BetweenFactorPose3`` on that relative pose whose information is only across
+    the chord (sideways ``lateral_sigma_mps * dt_s``, vertical ``vertical_sigma_mps * dt_s``); along it and in
+    rotation it is loose (the IMU factor decides those).
+
+    Args:
+        key_prev, key: the two Pose3 keys (``T_world_body`` at k-1 and k).
+        R_prev_cur: relative rotation from the IMU, body k-1 to body k, shape (3, 3).
+        chord_m: predicted distance travelled (only sets the loose along-chord value).
+        dt_s: time between the poses.
+    """
+    R_rel = gtsam.Rot3(R_prev_cur)
+    H = gtsam.Rot3.Expmap(0.5 * gtsam.Rot3.Logmap(R_rel)).matrix()
+    measured = gtsam.Pose3(R_rel, chord_m * H[:, 0])
+    # the error's translation is R_rel^T (t - t_measured); there the chord's axes are H^T e_i
+    axes = H.T
+    sig_l = max(cfg.lateral_sigma_mps * dt_s, 1e-4)
+    sig_n = max(cfg.vertical_sigma_mps * dt_s, 1e-4)
+    info = np.eye(6) / LOOSE_SIGMA**2
+    info[3:, 3:] += np.outer(axes[:, 1], axes[:, 1]) / sig_l**2 + np.outer(axes[:, 2], axes[:, 2]) / sig_n**2
+    return gtsam.BetweenFactorPose3(key_prev, key, measured, gtsam.noiseModel.Gaussian.Information(info))

@@ -6,7 +6,8 @@ Factors:
 - epoch 0: priors on pose (x, y, yaw from ``InitialState``; z, roll, pitch from config), velocity and bias;
 - between k-1 and k: ``CombinedImuFactor`` (preintegrated IMU, bias random walk inside);
 - at k: the measurement factor (:mod:`factors.registration`) when there is one, the weak height and attitude
-  priors and the optional non-holonomic prior (:mod:`factors.constraints`).
+  priors and the optional non-holonomic constraint (:mod:`factors.constraints`; by default a chord factor
+  between k-1 and k).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import numpy as np
 from gtsam.symbol_shorthand import B, V, X
 
 from factors.config import GraphConfig
-from factors.constraints import attitude_prior, height_prior, nonholonomic_prior
+from factors.constraints import attitude_prior, height_prior, nonholonomic_chord, nonholonomic_prior
 from factors.imu import preintegration_params
 from factors.noise import diagonal_sigmas, pose_information_xy_yaw, xy_yaw_cov_of_pose_cov
 from factors.registration import pose_measurement_factor
@@ -70,6 +71,10 @@ class GraphBuilder:
     """
 
     def __init__(self, cfg: GraphConfig, T_body_imu: np.ndarray | None = None):
+        if cfg.constraints.nonholonomic_form not in ("chord", "velocity"):
+            raise ValueError(
+                f"constraints.nonholonomic_form={cfg.constraints.nonholonomic_form!r}: expected 'chord' or 'velocity'"
+            )
         self.cfg = cfg
         self._plain_measurement = replace(cfg.measurement, robust="none")
         self.params = preintegration_params(cfg.imu, T_body_imu)
@@ -106,16 +111,26 @@ class GraphBuilder:
         pim: gtsam.PreintegratedCombinedMeasurements,
         measurement: PoseMeasurement | None,
         predicted: NavEstimate,
+        previous: NavEstimate,
         robust: bool = True,
     ) -> gtsam.NonlinearFactorGraph:
         """Factors of epoch k >= 1: IMU from k-1, measurement (index 1 when given), constraints (linearised
-        around ``predicted``); ``robust=False`` leaves the measurement factor without the config's kernel."""
+        around ``predicted``, state k, and ``previous``, state k-1); ``robust=False`` leaves the measurement
+        factor without the config's kernel."""
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.CombinedImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k), pim))
         if measurement is not None:
             graph.add(self.measurement_factor(k, measurement, predicted.pose_world_body.z(), robust))
         for f in self.constraint_factors(k, predicted.pose_world_body.rotation().matrix()):
             graph.add(f)
+        c = self.cfg.constraints
+        if c.nonholonomic and c.nonholonomic_form == "chord":
+            # the IMU's relative rotation (the states' own may jump where the initial guess was snapped)
+            R_rel = pim.predict(gtsam.NavState(), previous.bias).pose().rotation().matrix()
+            step_m = predicted.pose_world_body.translation() - previous.pose_world_body.translation()
+            chord_m = float(np.linalg.norm(step_m))
+            dt = predicted.t_s - previous.t_s
+            graph.add(nonholonomic_chord(X(k - 1), X(k), R_rel, chord_m, dt, c))
         return graph
 
     def measurement_factor(
@@ -129,7 +144,7 @@ class GraphBuilder:
         """Weak height and attitude priors and, when enabled, the non-holonomic prior at epoch k."""
         c = self.cfg.constraints
         out = [f for f in (height_prior(X(k), self.z_ref_m, c), attitude_prior(X(k), c)) if f is not None]
-        if c.nonholonomic:
+        if c.nonholonomic and c.nonholonomic_form == "velocity":
             out.append(nonholonomic_prior(V(k), R_world_body, c))
         return out
 

@@ -108,7 +108,7 @@ class Isam2Estimator(Estimator):
         predicted = self._last.predict(pim, t_s)
         gated = measurement is not None and self.cfg.isam2.gate and self.cfg.isam2.causal_covariance
         first = None if gated else measurement
-        graph = self._builder.epoch(k, pim, first, predicted)
+        graph = self._builder.epoch(k, pim, first, predicted, self._last)
         values = gtsam.Values()
         insert_state(values, k, predicted)
         self._freeze_leaving(t_s)
@@ -299,7 +299,9 @@ class Isam2Estimator(Estimator):
                 log.warning("iSAM2: switching to QR factorization from t=%.3f s", t_s)
             self._smoother = self._new_smoother(factorization)
             graph, values = self._seed_factors()
-            graph.push_back(self._builder.epoch(k, pim, measurement if with_measurement else None, predicted))
+            graph.push_back(
+                self._builder.epoch(k, pim, measurement if with_measurement else None, predicted, self._last)
+            )
             insert_state(values, k, predicted)
             stamps = {**self._stamps(self._k, self._last.t_s), **self._stamps(k, t_s)}
             try:

@@ -69,11 +69,27 @@ def test_second_pass_uses_the_new_measurements():
         est.second_pass(lambda traj: [replace(case.measurements[0], t_s=case.measurements[0].t_s + 0.05)])
 
 
-def test_nonholonomic_constraint_with_refreezing():
+@pytest.mark.parametrize("form, passes", [("chord", 0), ("velocity", 2)])
+def test_nonholonomic_constraint_reduces_the_lateral_error(form, passes):
     case = sim_case()
-    graph = graph_config_for(case.noise, nonholonomic=True, lateral_sigma_mps=0.05, vertical_sigma_mps=0.05)
-    plain = graph_config_for(case.noise)
-    _, with_nhc = run_batch(case, BatchEstimatorConfig(graph, BatchConfig(covariance=False, nonholonomic_passes=2)))
+    graph = graph_config_for(
+        case.noise, nonholonomic=True, nonholonomic_form=form, lateral_sigma_mps=0.05, vertical_sigma_mps=0.05
+    )
+    plain = graph_config_for(case.noise, nonholonomic=False)
+    cfg = BatchEstimatorConfig(graph, BatchConfig(covariance=False, relinearize_passes=passes))
+    _, with_nhc = run_batch(case, cfg)
     _, without = run_batch(case, BatchEstimatorConfig(plain, BatchConfig(covariance=False)))
     lat_nhc = evaluate_trajectory(with_nhc, case.ground_truth).lateral_rmse_m
     assert lat_nhc < evaluate_trajectory(without, case.ground_truth).lateral_rmse_m
+
+
+def test_relinearize_pass_reanchors_the_measurements_unmeasured_height():
+    """The measurement factors take z, roll and pitch from the initial guess, whose IMU-integrated height drifts
+    by metres over minutes; through a pitched pose that leaks into x and y. One pass rebuilt around the solution
+    removes it (measured, seed 11, 300 s, the shipped graph: 0.164 m mean APE without it, 0.060 m with it)."""
+    case = sim_case(duration_s=300.0, seed=11)
+    ape = {}
+    for passes in (0, 1):
+        cfg = BatchEstimatorConfig(batch=BatchConfig(covariance=False, relinearize_passes=passes))
+        ape[passes] = evaluate_trajectory(run_batch(case, cfg)[1], case.ground_truth).ape_mean_m
+    assert ape[1] < 0.1 < ape[0]

@@ -158,10 +158,10 @@ def test_shipped_gtsam_kitti_profile():
     assert cfg.measurements.position_sigma_m == 0.1
     assert cfg.start.velocity == "unknown" and cfg.start.sigma_xy_m == 0.1
     isam2, batch = cfg.estimators["isam2"], cfg.estimators["batch"]
-    assert isam2.graph.imu.gyro_noise_density_radps_rthz == 2e-3
+    assert isam2.graph.imu.gyro_noise_density_radps_rthz == 4e-3
     assert batch.graph.imu.gyro_noise_density_radps_rthz == 4e-3  # tune_kitti_profile.py
-    assert isam2.graph.constraints.lateral_sigma_mps == 0.5 and isam2.graph.constraints.roll_pitch_sigma_rad == 0.02
-    assert batch.graph.constraints.lateral_sigma_mps == 0.3 and batch.batch.nonholonomic_passes == 3
+    assert isam2.graph.constraints.roll_pitch_sigma_rad == 0.02 and batch.graph.constraints.z_sigma_m == 1.0
+    assert isam2.graph.constraints.nonholonomic_form == "chord"  # the default: nothing frozen at 10 s fixes
     assert isam2.isam2.lag_s == 10.0  # the command line beats the profile's 30 s
     assert cfg.estimators["ekf"] == load_run_configs(("ekf",)).estimators["ekf"]
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from factors.config import ConstraintConfig, ImuPreintegrationConfig
-from factors.constraints import attitude_prior, height_prior, nonholonomic_prior
+from factors.constraints import attitude_prior, height_prior, nonholonomic_chord, nonholonomic_prior
 from factors.imu import ImuBuffer, preintegration_params
 from geoloc.geometry import make_T, rot_x, rot_z, rpy_to_R
 from geoloc.sim.imu import simulate_imu
@@ -130,3 +130,48 @@ def test_nonholonomic_prior_penalises_only_sideways_and_vertical():
     assert 2 * f.error(values) < 1e-3  # forward motion is free
     values.update(kv, R @ np.array([15.0, 0.1, 0.2]))
     assert 2 * f.error(values) == pytest.approx(1.0 + 1.0, rel=1e-3)
+
+
+def _chord_error(f, k0, k1, T0, T1) -> float:
+    values = gtsam.Values()
+    values.insert(k0, gtsam.Pose3(T0))
+    values.insert(k1, gtsam.Pose3(T1))
+    return 2 * f.error(values)
+
+
+def _arc_pose(heading_rad: float, radius_m: float, arc_rad: float, start=(3.0, -2.0, 1.0)) -> np.ndarray:
+    """The pose after driving ``arc_rad`` of a left circle of ``radius_m`` from ``start`` at ``heading_rad``."""
+    p0 = np.asarray(start, float)
+    chord = 2 * radius_m * np.sin(arc_rad / 2)
+    d = heading_rad + arc_rad / 2  # the chord bisects the turn
+    return make_T(rot_z(heading_rad + arc_rad), p0 + chord * np.array([np.cos(d), np.sin(d), 0.0]))
+
+
+@pytest.mark.parametrize("heading_rad", [0.0, 1.1, -2.9])
+def test_nonholonomic_chord_is_free_along_an_arc_whatever_the_world_heading(heading_rad):
+    cfg = ConstraintConfig(lateral_sigma_mps=0.1, vertical_sigma_mps=0.2)
+    k0, k1 = gtsam.symbol("x", 0), gtsam.symbol("x", 1)
+    arc, radius, dt = 0.3, 25.0, 1.0
+    T0 = make_T(rot_z(heading_rad), [3.0, -2.0, 1.0])
+    T1 = _arc_pose(heading_rad, radius, arc)
+    f = nonholonomic_chord(k0, k1, rot_z(arc), chord_m=5.0, dt_s=dt, cfg=cfg)  # a wrong chord: along is loose
+    assert _chord_error(f, k0, k1, T0, T1) < 1e-3
+    # 0.1 m sideways (the later pose's left) and 0.2 m up: one sigma each (sigma = velocity sigma x dt)
+    off = T1.copy()
+    left = rot_z(heading_rad + arc / 2)[:, 1]  # across the chord
+    off[:3, 3] += 0.1 * left + np.array([0.0, 0.0, 0.2])
+    assert _chord_error(f, k0, k1, T0, off) == pytest.approx(2.0, rel=2e-2)
+    # a world rotation of both poses changes nothing (no world direction is frozen)
+    W = make_T(rot_z(0.8), [10.0, 5.0, 0.0])
+    assert _chord_error(f, k0, k1, W @ T0, W @ off) == pytest.approx(_chord_error(f, k0, k1, T0, off), rel=1e-6)
+
+
+def test_nonholonomic_chord_sigma_scales_with_the_interval():
+    cfg = ConstraintConfig(lateral_sigma_mps=0.1, vertical_sigma_mps=0.1)
+    k0, k1 = gtsam.symbol("x", 0), gtsam.symbol("x", 1)
+    T0 = np.eye(4)
+    T1 = make_T(np.eye(3), [10.0, 0.05, 0.0])  # 5 cm sideways over a straight 10 m
+    e_fast = _chord_error(nonholonomic_chord(k0, k1, np.eye(3), 10.0, 0.1, cfg), k0, k1, T0, T1)
+    e_slow = _chord_error(nonholonomic_chord(k0, k1, np.eye(3), 10.0, 1.0, cfg), k0, k1, T0, T1)
+    assert e_fast == pytest.approx((0.05 / 0.01) ** 2, rel=1e-2)
+    assert e_slow == pytest.approx((0.05 / 0.1) ** 2, rel=1e-2)

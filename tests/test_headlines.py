@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from geoloc.io.gtsam_kitti import gtsam_kitti_drive
+from geoloc.metrics import evaluate_trajectory
 from geoloc.sim.imu import ImuNoiseConfig, simulate_imu
 from geoloc.sim.measurements import simulate_pose_measurements
 from geoloc.sim.motion import random_drive_motion
@@ -22,22 +23,37 @@ from geoloc.types import Drive, PoseMeasurement, PoseSeries
 from runners._estimators import load_run_configs, prepare_inputs, run_configs
 
 
-@lru_cache(maxsize=1)
-def _kitti_runs():
+@lru_cache(maxsize=2)
+def _kitti_runs(overrides: tuple[str, ...] = ()):
     full = gtsam_kitti_drive(every_n=10)
     drive = full.slice_time(float(full.imu.t_s[0]), float(full.imu.t_s[0]) + 150.0)
-    cfg = load_run_configs(("isam2", "batch"), [], "gtsam_kitti")
-    _, runs = run_configs(drive, cfg, progress=False)
-    return {r.label: r for r in runs}
+    cfg = load_run_configs(("ekf", "isam2", "batch"), list(overrides), "gtsam_kitti")
+    inputs, runs = run_configs(drive, cfg, progress=False)
+    after = inputs.held_out_t_s[inputs.held_out_t_s > inputs.measurements[0].t_s]
+    after_first_fix = {
+        r.label: evaluate_trajectory(r.trajectory, inputs.ground_truth, cfg.metrics, t_eval_s=after).ape_rmse_m
+        for r in runs
+    }
+    return {r.label: r for r in runs}, after_first_fix
 
 
-@pytest.mark.parametrize(("row", "bound_m"), [("batch", 1.0), ("isam2_smoothed", 0.7)])
+@pytest.mark.parametrize(("row", "bound_m"), [("batch", 0.6), ("isam2_smoothed", 0.5)])
 def test_kitti_first_150_s_every_10th_fix_with_the_shipped_profile(row, bound_m):
-    """Benchmark 1 (bench_kitti_gps.py) on its first 150 s: held-out RMSE (measured: batch 0.799 m with the
-    profile's 4e-3 gyro density, 0.536 m with 2e-3; smoothed iSAM2 0.537 m; the online rows are not headlines)."""
-    m = _kitti_runs()[row].metrics_held_out
+    """Benchmark 1 (bench_kitti_gps.py) on its first 150 s: held-out RMSE (measured: batch 0.373 m, smoothed
+    iSAM2 0.352 m; before the chord form of the non-holonomic constraint 0.799 and 0.537 m)."""
+    m = _kitti_runs()[0][row].metrics_held_out
     assert m is not None and m.n_epochs > 100
     assert m.ape_rmse_m < bound_m
+
+
+def test_kitti_online_isam2_on_sparse_fixes_is_not_worse_than_the_ekf():
+    """A fix every 10 s: between fixes online iSAM2 dead-reckons. Held-out RMSE after the first fix, first 150 s
+    (measured: online iSAM2 1.905 m, EKF 2.012 m); with the non-holonomic constraint frozen at the predicted
+    heading (``nonholonomic_form=velocity``, the default sigmas) online iSAM2 was 33.9 m."""
+    _, after = _kitti_runs()
+    assert after["isam2_online"] <= after["ekf"]
+    frozen = ("isam2.graph.constraints.nonholonomic_form=velocity",)
+    assert _kitti_runs(frozen)[1]["isam2_online"] > 5 * after["ekf"]
 
 
 @lru_cache(maxsize=2)

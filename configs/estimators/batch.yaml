@@ -5,6 +5,7 @@ batch:
   max_iterations: 100
   relative_error_tol: 1.0e-5          # relative cost change to stop at (1e-7: 3x the time on 10k poses, same result)
   covariance: true                    # marginal covariances of every pose
-  nonholonomic_passes: 1              # refreeze the non-holonomic directions around the solution this often
+  relinearize_passes: 1               # rebuild the factors frozen at the initial guess (measurement height and
+                                      # attitude, velocity-form directions) around the solution, solve again
   initialization: gated_ekf           # start LM from a gated EKF pass (outliers never become start values) | measurements
   optimizer: lm                       # lm | gnc (graduated non-convexity first; needs no good start)

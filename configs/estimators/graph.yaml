@@ -1,12 +1,13 @@
 # The factor graph shared by online iSAM2 (isam2.yaml) and batch smoothing (batch.yaml): schema
 # factors.config.GraphConfig; loaded as their `graph:` section before their own file, which may override any key
 # (and the command line after it: isam2.graph.imu.gyro_noise_density_radps_rthz=2e-3). See docs/estimators.md.
-# IMU noise: continuous-time densities as GTSAM takes them; white noise: the KITTI OXTS figures of gtsam's example
-# metadata (also geoloc.sim.imu.ImuNoiseConfig's defaults); bias random walks above them on purpose (below); from a
-# datasheet's units: README, "Your own IMU".
+# IMU noise: continuous-time densities as GTSAM takes them, all above the KITTI OXTS figures of gtsam's example
+# metadata (geoloc.sim.imu.ImuNoiseConfig's defaults) on purpose: a real IMU is noisier than its datasheet
+# (vibration, scale and misalignment errors), and an overconfident IMU factor costs far more than a conservative
+# one (docs/estimators.md, "IMU noise above the configured"); from a datasheet's units: README, "Your own IMU".
 imu:
-  accel_noise_density_mps2_rthz: 0.01        # (m/s^2)/sqrt(Hz)
-  gyro_noise_density_radps_rthz: 1.75e-4     # (rad/s)/sqrt(Hz)
+  accel_noise_density_mps2_rthz: 0.03        # (m/s^2)/sqrt(Hz); 3x the datasheet's 0.01
+  gyro_noise_density_radps_rthz: 5.25e-4     # (rad/s)/sqrt(Hz); 3x the 1.75e-4
   accel_bias_rw_mps2_rts: 1.0e-3             # (m/s^2)/sqrt(s); 6x the datasheet's 1.67e-4 (as the EKF's): IMUs
   gyro_bias_rw_radps_rts: 1.0e-5             # (rad/s)/sqrt(s); 3.4x the 2.91e-6: ... whose bias wanders more
                                              # cost nothing measurable, a too-tight figure a lot (docs/estimators.md)
@@ -26,6 +27,7 @@ measurement:
 constraints:
   z_sigma_m: 5.0                    # weak height prior around the initial height (0: off)
   roll_pitch_sigma_rad: 0.1         # weak attitude prior, body z near world up (0: off)
-  nonholonomic: true                # no sideways / vertical body velocity
+  nonholonomic: true                # no sideways / vertical body motion
+  nonholonomic_form: chord          # chord (between consecutive poses, nothing frozen) | velocity (frozen heading)
   lateral_sigma_mps: 0.1
   vertical_sigma_mps: 0.1

@@ -17,15 +17,12 @@ isam2:
       robust: none                    # 46 GPS fixes 10 s apart, no gross outliers: a kernel whitened by the fix's
                                       # 0.1 m discounts the good ones (the prediction is metres off between them)
     imu:
-      gyro_noise_density_radps_rthz: 2.0e-3  # the tuning half's pick (benchmarks/tune_kitti_profile.py)
+      gyro_noise_density_radps_rthz: 4.0e-3  # the tuning half's pick (benchmarks/tune_kitti_profile.py)
       gyro_bias_rw_radps_rts: 1.0e-5
       accel_bias_rw_mps2_rts: 1.67e-4 # this IMU's figure (the default is 6x it)
     constraints:
       z_sigma_m: 1.0                  # the logs' GPS height stays within -1.9..0.7 m; online it runs away without
       roll_pitch_sigma_rad: 0.02      # city roads: body z within about 1 deg of up; bounds gravity's leak online
-      nonholonomic: true              # frozen at the predicted heading, which 10 s fixes leave degrees off:
-      lateral_sigma_mps: 0.5          # loose (10 m/s x 3 deg)
-      vertical_sigma_mps: 0.3
   isam2:
     lag_s: 30.0                       # 1 Hz epochs: 30 states in the window
     gate: false                       # a fix every 10 s: the 10-s prediction is overconfident (38 of 46 fixes
@@ -40,8 +37,3 @@ batch:
       accel_bias_rw_mps2_rts: 1.67e-4
     constraints:
       z_sigma_m: 1.0
-      nonholonomic: true              # the IMU is not at the rear axle: loose
-      lateral_sigma_mps: 0.3
-      vertical_sigma_mps: 0.3
-  batch:
-    nonholonomic_passes: 3
