@@ -19,7 +19,9 @@ reckoning grows with the IMU, not with the estimator) its error stays inside its
 99 % of the epochs (it knows how lost it is, so the first measurement after the outage passes its gate); online
 iSAM2 at most the EKF; smoothed iSAM2 and batch below the EKF; batch below online iSAM2. After every burst and the
 outage, each estimator is back to its error on the clean drive (at most 1.5x it + 0.1 m at every epoch from then
-on, up to the next fault) within 10 s of good measurements. Exits 1 when a goal is missed.
+on, up to the next fault; for the smoothers, which see measurements after the epoch they estimate, up to 5 s
+before it: a smoother's error rises ahead of the next burst, which is not a failure to recover) within 10 s of
+good measurements. Exits 1 when a goal is missed.
 
     python benchmarks/bench_robustness.py [--seeds 11,12,13] [--duration-s 300] [--out ...] [KEY=VALUE ...]
 """
@@ -57,6 +59,9 @@ SIGMA_XY_M = 0.5
 SIGMA_YAW_DEG = 0.5
 MAX_APE_M = 5.0
 RECOVERY_S = 10.0
+#: rows that estimate an epoch from later measurements too, and how far ahead they see (iSAM2's default lag; batch
+#: sees the whole drive, but a fault's pull on its estimates fades within seconds, as it does for the lag)
+LOOKAHEAD_S = {"isam2_smoothed": 5.0, "batch": 5.0}
 OUTAGE_PROBABILITY = 0.9999  # the ellipse an outage's error must stay in ...
 MAX_OUTSIDE = 0.01  # ... at all but this share of the outage's epochs (worst seed)
 
@@ -169,7 +174,8 @@ def main(argv: list[str] | None = None) -> int:
                     clean = cell
                 for label, res in cell.items():
                     ref = np.interp(res["t_s"], clean[label]["t_s"], clean[label]["ape_m"])
-                    nxt = [g.t_start_s for g in faults[1:]] + [np.inf] if faults else []
+                    ahead = LOOKAHEAD_S.get(label, 0.0)
+                    nxt = [g.t_start_s - ahead for g in faults[1:]] + [np.inf] if faults else []
                     rec = [
                         recovery_s(res["t_s"], res["ape_m"], ref, f.t_end_s, n)
                         for f, n in zip(faults, nxt, strict=True)

@@ -186,3 +186,40 @@ def test_ekf_braking_to_a_stop_in_an_outage_does_not_reverse():
         m = runs[0].metrics
         err[reverse] = m.ape_m[(m.t_s > 145.0) & (m.t_s < 156.0)].max()
     assert err[False] < 0.5 * err[True]
+
+
+def test_conservative_imu_white_noise_holds_an_imu_5x_noisier_than_its_datasheet():
+    """The graph's white noise is 3x the datasheet's. A 60 s drive whose IMU is 5x the datasheet in white noise
+    and bias walks (measured: EKF 0.138 m; shipped figures online iSAM2 0.143, smoothed 0.083, batch 0.076 m;
+    with the datasheet's figures 0.187, 0.110 and 0.105 m)."""
+    from dataclasses import replace
+
+    motion = random_drive_motion(seed=SEED, duration_s=DURATION_S)
+    b = ImuNoiseConfig()
+    noise = replace(
+        b,
+        accel_noise_density_mps2_rthz=5 * b.accel_noise_density_mps2_rthz,
+        gyro_noise_density_radps_rthz=5 * b.gyro_noise_density_radps_rthz,
+        accel_bias_rw_mps2_rts=5 * b.accel_bias_rw_mps2_rts,
+        gyro_bias_rw_radps_rts=5 * b.gyro_bias_rw_radps_rts,
+    )
+    imu = simulate_imu(motion, None, noise, np.random.default_rng(SEED + 1))
+    _, clean, gt = _base()
+    drive = Drive(name="noisy_imu", imu=imu, ground_truth=gt, measurements=clean)
+    datasheet = [
+        f"{e}.graph.imu.{k}={v}"
+        for e in ("isam2", "batch")
+        for k, v in (
+            ("accel_noise_density_mps2_rthz", b.accel_noise_density_mps2_rthz),
+            ("gyro_noise_density_radps_rthz", b.gyro_noise_density_radps_rthz),
+        )
+    ]
+    ape = {}
+    for name, overrides in (("shipped", []), ("datasheet", datasheet)):
+        _, runs = run_configs(drive, load_run_configs(("ekf", "isam2", "batch"), overrides), progress=False)
+        ape[name] = {r.label: r.metrics.ape_mean_m for r in runs}
+    shipped = ape["shipped"]
+    assert shipped["batch"] < shipped["ekf"] and shipped["isam2_smoothed"] < shipped["ekf"]
+    assert shipped["isam2_online"] <= 1.1 * shipped["ekf"]
+    for row in ("isam2_online", "isam2_smoothed", "batch"):
+        assert shipped[row] < 0.85 * ape["datasheet"][row], row
