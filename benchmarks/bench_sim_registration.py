@@ -2,7 +2,8 @@
 with gross outliers.
 
 Drive: ``random_drive_motion`` (seed 1, 300 s), IMU at 100 Hz with the simulator's default (KITTI-grade) noise,
-(x, y, yaw) measurements at 10 Hz with sigma 0.5 m and 0.5 deg (honest covariances). Targets: batch APE < online
+(x, y, yaw) measurements at 10 Hz with sigma 0.5 m and 0.5 deg (honest covariances). The estimators' shipped
+configs (the graph's IMU noise is theirs, not set to the simulator's). Targets: batch APE < online
 iSAM2 APE <= EKF APE (without the kernel); with 20% gross outliers (5 to 50 m off, same claimed covariance) the
 robust smoother's (the shipped Cauchy kernel) APE within 1.5 times its outlier-free APE. The non-robust
 smoother and the EKF (with its Mahalanobis gate) are reported on the outliers too.
@@ -46,18 +47,6 @@ ROBUST: list[str] = []  # the shipped graph's kernel (Cauchy, k = 3)
 NOT_ROBUST = ["graph.measurement.robust=none"]
 
 
-def imu_overrides(noise: ImuNoiseConfig) -> list[str]:
-    """The graph's IMU noise set to the simulator's (same units, docs/estimators.md)."""
-    return [
-        f"graph.imu.accel_noise_density_mps2_rthz={noise.accel_noise_density_mps2_rthz}",
-        f"graph.imu.gyro_noise_density_radps_rthz={noise.gyro_noise_density_radps_rthz}",
-        f"graph.imu.accel_bias_rw_mps2_rts={noise.accel_bias_rw_mps2_rts}",
-        f"graph.imu.gyro_bias_rw_radps_rts={noise.gyro_bias_rw_radps_rts}",
-        f"graph.prior.accel_bias_sigma_mps2={3 * noise.accel_bias_sigma_mps2}",
-        f"graph.prior.gyro_bias_sigma_radps={3 * noise.gyro_bias_sigma_radps}",
-    ]
-
-
 def sim_drive(seed: int, duration_s: float, outlier_fraction: float) -> Drive:
     """The synthetic drive: ground truth at the measurement rate, IMU at 100 Hz, measurements at 10 Hz."""
     motion = random_drive_motion(seed=seed, duration_s=duration_s)
@@ -78,7 +67,7 @@ def sim_drive(seed: int, duration_s: float, outlier_fraction: float) -> Drive:
 def run_case(drive: Drive, robust: bool, names=("ekf", "isam2", "batch")) -> list:
     start = load_config(StartConfig, None, ["sigma_xy_m=0.5", "sigma_yaw_deg=0.5", "velocity_sigma_mps=0.1"])
     inputs = prepare_inputs(drive, start)
-    extra = imu_overrides(ImuNoiseConfig()) + (ROBUST if robust else NOT_ROBUST)
+    extra = ROBUST if robust else NOT_ROBUST  # the shipped graph otherwise (its IMU noise above the simulator's)
     runs = []
     for name in names:
         cfg = load_estimator_config(name, None, extra if name in ("isam2", "batch") else [])

@@ -124,19 +124,28 @@ def test_outliers_with_wrong_yaw_do_not_poison_the_smoothers():
     assert ref["isam2_online"].extra["rejected"] <= 0.01 * len(_variant("clean")[0])
 
 
-def test_the_old_start_from_measurements_is_what_outliers_poison():
-    """Why the batch starts from a gated EKF: started on the measurements, the same robust graph ends far off
-    (local minima around the outliers' start values)."""
+_FROM_MEASUREMENTS = ("batch.batch.initialization=measurements",)
+_FROZEN = ("batch.graph.constraints.nonholonomic_form=velocity",)
+
+
+def test_what_outliers_poison_in_a_start_from_the_measurements():
+    """Started on the measurements (outliers 5-30 deg off in yaw among them), the velocity form of the
+    non-holonomic constraint, frozen at those yaws, ends far off (measured: 138 m against 0.085 m from the gated
+    EKF); the chord form freezes nothing and ends where the gated start does (0.086 m). The gated EKF stays the
+    default start: it keeps the outliers out of the start values whatever the graph."""
     gated = _run("outliers")["batch"].metrics.ape_mean_m
-    snapped = _run("outliers", ("batch",), ("batch.batch.initialization=measurements",))["batch"].metrics.ape_mean_m
-    assert snapped > 3 * gated
+    snapped = _run("outliers", ("batch",), _FROM_MEASUREMENTS)["batch"].metrics.ape_mean_m
+    assert snapped < 1.5 * gated
+    frozen_gated = _run("outliers", ("batch",), _FROZEN)["batch"].metrics.ape_mean_m
+    frozen_snapped = _run("outliers", ("batch",), _FROZEN + _FROM_MEASUREMENTS)["batch"].metrics.ape_mean_m
+    assert frozen_gated < 1.5 * gated and frozen_snapped > 100 * frozen_gated
 
 
 def test_gnc_from_the_poisoned_start():
-    """Graduated non-convexity from the same poisoned start gets most of the way (not all: the option stays
-    off by default; docs/estimators.md)."""
-    snapped = _run("outliers", ("batch",), ("batch.batch.initialization=measurements",))["batch"].metrics.ape_mean_m
-    gnc = _run("outliers", ("batch",), ("batch.batch.initialization=measurements", "batch.batch.optimizer=gnc"))
+    """Graduated non-convexity from the same poisoned start (velocity form, started on the measurements) gets most
+    of the way (measured 0.201 m; not all: the option stays off by default; docs/estimators.md)."""
+    snapped = _run("outliers", ("batch",), _FROZEN + _FROM_MEASUREMENTS)["batch"].metrics.ape_mean_m
+    gnc = _run("outliers", ("batch",), _FROZEN + _FROM_MEASUREMENTS + ("batch.batch.optimizer=gnc",))
     assert gnc["batch"].metrics.ape_mean_m < min(snapped / 3, 3 * _run("clean")["batch"].metrics.ape_mean_m)
     assert gnc["batch"].extra["downweighted"] >= 0.9 * sum(m.source == "sim_outlier" for m in _variant("outliers")[0])
 
