@@ -27,11 +27,10 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench_sim_registration import imu_overrides, sim_drive  # noqa: E402
+from bench_sim_registration import sim_drive  # noqa: E402
 
 from geoloc.config import load_config  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
-from geoloc.sim.imu import ImuNoiseConfig  # noqa: E402
 from runners._estimators import StartConfig, build_estimator, load_estimator_config, prepare_inputs  # noqa: E402
 
 WINDOW = 100  # updates on each side of the step of interest
@@ -71,10 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     drive = sim_drive(seed=5, duration_s=args.steps / 10.0 + 1.0, outlier_fraction=0.0)
     inputs = prepare_inputs(drive, load_config(StartConfig, None, ["sigma_xy_m=0.5", "sigma_yaw_deg=0.5"]))
     print(f"simulated {len(inputs.measurements)} measurements in {time.perf_counter() - t:.1f} s")
-    extra = imu_overrides(ImuNoiseConfig())
     result: dict = {"benchmark": "bench_estimator_speed", "steps": args.steps}
 
-    isam2 = build_estimator("isam2", load_estimator_config("isam2", None, extra))
+    isam2 = build_estimator("isam2", load_estimator_config("isam2"))
     step_s, step_cpu_s = drive_estimator(isam2, inputs, args.steps, "isam2")
     series = {
         "update": np.asarray(isam2.update_times_s[1:]),
@@ -97,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     result["load_average_1_5_15"] = list(os.getloadavg())
 
     n_batch = min(args.batch_poses, len(inputs.measurements))
-    batch = build_estimator("batch", load_estimator_config("batch", None, extra))
+    batch = build_estimator("batch", load_estimator_config("batch"))
     t_collect = time.perf_counter()
     drive_estimator(batch, inputs, n_batch, "batch (collect)")
     t = time.perf_counter()
