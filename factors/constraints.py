@@ -81,8 +81,10 @@ def nonholonomic_chord(
     measured = gtsam.Pose3(R_rel, chord_m * H[:, 0])
     # the error's translation is R_rel^T (t - t_measured); there the chord's axes are H^T e_i
     axes = H.T
-    sig_l = max(cfg.lateral_sigma_mps * dt_s, 1e-4)
-    sig_n = max(cfg.vertical_sigma_mps * dt_s, 1e-4)
+    sigma_lateral_m = max(cfg.lateral_sigma_mps * dt_s, 1e-4)
+    sigma_vertical_m = max(cfg.vertical_sigma_mps * dt_s, 1e-4)
     info = np.eye(6) / LOOSE_SIGMA**2
-    info[3:, 3:] += np.outer(axes[:, 1], axes[:, 1]) / sig_l**2 + np.outer(axes[:, 2], axes[:, 2]) / sig_n**2
+    info[3:, 3:] += (
+        np.outer(axes[:, 1], axes[:, 1]) / sigma_lateral_m**2 + np.outer(axes[:, 2], axes[:, 2]) / sigma_vertical_m**2
+    )
     return gtsam.BetweenFactorPose3(key_prev, key, measured, gtsam.noiseModel.Gaussian.Information(info))
