@@ -237,10 +237,11 @@ class BatchSmoother(Estimator):
     def _build_graph(
         self, linearisation: gtsam.Values | None, plain: bool = False
     ) -> tuple[gtsam.NonlinearFactorGraph, dict[int, int]]:
-        """The full graph; frozen directions (non-holonomic) come from ``linearisation`` or the initial guess.
+        """The full graph, its factors made around ``linearisation`` or the initial guess (the measurement factors'
+        unmeasured height and attitude, the velocity form's frozen directions).
 
         Args:
-            linearisation: where the frozen directions are taken, or None for the initial guess.
+            linearisation: the states the factors are made around, or None for the initial guess.
             plain: measurement factors without the robust kernel (for GNC).
 
         Returns:
@@ -249,18 +250,19 @@ class BatchSmoother(Estimator):
         graph = gtsam.NonlinearFactorGraph()
         graph.push_back(self._prior_graph)
         meas_idx: dict[int, int] = {}
+
+        def state(k: int) -> NavEstimate:
+            return state_from_values(linearisation, k, self._t_s[k]) if linearisation is not None else self._guess[k]
+
+        prev = state(0)
         for k in range(1, len(self._t_s)):
-            ref = state_from_values(linearisation, k, self._t_s[k]) if linearisation is not None else self._guess[k]
-            prev = (
-                state_from_values(linearisation, k - 1, self._t_s[k - 1])
-                if linearisation is not None
-                else self._guess[k - 1]
-            )
+            ref = state(k)
             m = self._measurements[k] if k not in self._gnc_outliers else None
             before = graph.size()
             graph.push_back(self._builder.epoch(k, self._pims[k], m, ref, prev, robust=not plain))
             if m is not None:
                 meas_idx[before + 1] = k  # GraphBuilder.epoch: IMU factor, then the measurement factor
+            prev = ref
         return graph, meas_idx
 
     def _gnc(self, graph, values: gtsam.Values, lm_params, meas_idx: dict[int, int]) -> tuple[gtsam.Values, int]:

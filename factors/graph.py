@@ -121,16 +121,8 @@ class GraphBuilder:
         graph.add(gtsam.CombinedImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k), pim))
         if measurement is not None:
             graph.add(self.measurement_factor(k, measurement, predicted.pose_world_body.z(), robust))
-        for f in self.constraint_factors(k, predicted.pose_world_body.rotation().matrix()):
+        for f in self.constraint_factors(k, pim, predicted, previous):
             graph.add(f)
-        c = self.cfg.constraints
-        if c.nonholonomic and c.nonholonomic_form == "chord":
-            # the IMU's relative rotation (the states' own may jump where the initial guess was snapped)
-            R_rel = pim.predict(gtsam.NavState(), previous.bias).pose().rotation().matrix()
-            step_m = predicted.pose_world_body.translation() - previous.pose_world_body.translation()
-            chord_m = float(np.linalg.norm(step_m))
-            dt = predicted.t_s - previous.t_s
-            graph.add(nonholonomic_chord(X(k - 1), X(k), R_rel, chord_m, dt, c))
         return graph
 
     def measurement_factor(
@@ -140,12 +132,20 @@ class GraphBuilder:
         mcfg = self.cfg.measurement if robust else self._plain_measurement
         return pose_measurement_factor(X(k), measurement, z_m, mcfg)
 
-    def constraint_factors(self, k: int, R_world_body: np.ndarray) -> list[gtsam.NonlinearFactor]:
-        """Weak height and attitude priors and, when enabled, the non-holonomic prior at epoch k."""
+    def constraint_factors(
+        self, k: int, pim: gtsam.PreintegratedCombinedMeasurements, predicted: NavEstimate, previous: NavEstimate
+    ) -> list[gtsam.NonlinearFactor]:
+        """Weak height and attitude priors and, when enabled, the non-holonomic constraint at epoch k."""
         c = self.cfg.constraints
         out = [f for f in (height_prior(X(k), self.z_ref_m, c), attitude_prior(X(k), c)) if f is not None]
         if c.nonholonomic and c.nonholonomic_form == "velocity":
-            out.append(nonholonomic_prior(V(k), R_world_body, c))
+            out.append(nonholonomic_prior(V(k), predicted.pose_world_body.rotation().matrix(), c))
+        elif c.nonholonomic:
+            # the IMU's relative rotation (the states' own may jump where the initial guess was snapped)
+            R_prev_cur = pim.predict(gtsam.NavState(), previous.bias).pose().rotation().matrix()
+            step_m = predicted.pose_world_body.translation() - previous.pose_world_body.translation()
+            dt_s = predicted.t_s - previous.t_s
+            out.append(nonholonomic_chord(X(k - 1), X(k), R_prev_cur, float(np.linalg.norm(step_m)), dt_s, c))
         return out
 
 
