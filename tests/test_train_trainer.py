@@ -214,3 +214,57 @@ def test_evaluate_cached_restores_training_mode(fixture_data):
     net = RegistrationModel(model).train()
     evaluate_cached(net, model, drives, 1, prior_offset_m=1.0, prior_offset_deg=1.0, seed=0)
     assert net.training
+
+
+def test_model_pt_holds_the_best_validation(fixture_data, tmp_path, monkeypatch):
+    """With a validation every step scoring 0.5, 0.9, 0.6, 0.9 (recall_1m + recall_3m), model.pt and best_model.pt
+    hold the EMA weights of step 4 (a tie goes to the later step, not step 2), last_model.pt those of the end; a
+    run resumed after step 3 keeps step 2 as its best until step 4 ties it."""
+    model, drives = fixture_data
+    scores = {1: 0.5, 2: 0.9, 3: 0.6, 4: 0.9, 5: 0.1}
+
+    def fake_validate(self):
+        return {"frames": 1, "recall_1m": scores[self.step] / 2, "recall_3m": scores[self.step] / 2}
+
+    monkeypatch.setattr(Trainer, "validate", fake_validate)
+    cfg = train_config(model, steps=5, val=ValConfig(every_steps=1))
+    snapshots = {}
+    a = Trainer(cfg, drives, drives, tmp_path / "a", progress=False)
+    original = Trainer.keep_if_best
+
+    def keep_and_snapshot(self, val):
+        snapshots[self.step] = {k: v.clone() for k, v in self.ema.state_dict().items()}
+        return original(self, val)
+
+    monkeypatch.setattr(Trainer, "keep_if_best", keep_and_snapshot)
+    a.fit()
+    assert a.best["step"] == 4
+    best, info = load_model(tmp_path / "a" / "model.pt")
+    assert info["steps"] == 4 and "best" in info["selected"]
+    assert_same_tensors(best.state_dict(), snapshots[4], "model.pt vs EMA at step 4")
+    with pytest.raises(AssertionError):
+        assert_same_tensors(best.state_dict(), snapshots[5], "model.pt vs EMA at step 5")
+    last, _ = load_model(tmp_path / "a" / "last_model.pt")
+    assert_same_tensors(last.state_dict(), a.ema.state_dict(), "last_model.pt")
+    log = [json.loads(line) for line in (tmp_path / "a" / "train_log.jsonl").read_text().splitlines()]
+    assert [e["best"] for e in log] == [True, True, False, True, False]
+
+    b = Trainer(
+        train_config(model, steps=3, val=ValConfig(every_steps=1)), drives, drives, tmp_path / "b", progress=False
+    )
+    b.fit()
+    c = Trainer(cfg, drives, drives, tmp_path / "b", progress=False)
+    assert c.load_checkpoint() and c.best["step"] == 2
+    c.step = 0  # fit resumes from the checkpoint again
+    c.fit()
+    assert c.best["step"] == 4
+    resumed, _ = load_model(tmp_path / "b" / "model.pt")
+    assert_same_tensors(resumed.state_dict(), best.state_dict(), "resumed model.pt")
+
+
+def test_select_names_unknown_figure(fixture_data, tmp_path, monkeypatch):
+    model, drives = fixture_data
+    monkeypatch.setattr(Trainer, "validate", lambda self: {"frames": 1, "recall_1m": 1.0})
+    cfg = train_config(model, steps=1, val=ValConfig(every_steps=1, select=["recall_2m"]))
+    with pytest.raises(ValueError, match="recall_2m"):
+        Trainer(cfg, drives, drives, tmp_path, progress=False).fit()

@@ -28,7 +28,7 @@ from tqdm import tqdm
 from geoloc.io.atomic import atomic_path, to_json, write_json_atomic
 from geoloc.model.config import ModelConfig
 from geoloc.model.loss import soft_triplet_loss
-from geoloc.model.registration import RegistrationModel, batch_to, save_model
+from geoloc.model.registration import RegistrationModel, batch_to, load_model, save_model
 from geoloc.train.cache import CachedDrive
 from geoloc.train.data import TrainDataConfig
 from geoloc.train.samples import AugmentConfig, SampleMaker
@@ -84,6 +84,9 @@ class ValConfig:
         frames: validation frames (evenly spread over the validation towns).
         prior_offset_m: the prior is the ground truth moved by a uniform draw within this radius ...
         prior_offset_deg: ... and this yaw offset.
+        select: validation figures whose sum picks the weights ``model.pt`` holds: the EMA weights of the best
+            validation so far (ties go to the later step) are kept in ``best_model.pt``; empty: the last
+            weights. The last weights are always in ``last_model.pt``.
     """
 
     RANGES: ClassVar[dict[str, str]] = {
@@ -97,6 +100,7 @@ class ValConfig:
     frames: int = 48
     prior_offset_m: float = 8.0
     prior_offset_deg: float = 5.0
+    select: list[str] = field(default_factory=lambda: ["recall_1m", "recall_3m"])
 
 
 @dataclass
@@ -189,7 +193,8 @@ class Trainer:
         cfg: the training config.
         train: cached training drives.
         val: cached validation drives (may be empty).
-        out_dir: checkpoints, the log (``train_log.jsonl``) and the final model (``model.pt``).
+        out_dir: checkpoints, the log (``train_log.jsonl``), the best-validation weights (``best_model.pt``),
+            the last weights (``last_model.pt``) and the model it selects (``model.pt``, :attr:`ValConfig.select`).
         progress: progress bar.
     """
 
@@ -233,6 +238,7 @@ class Trainer:
         if not self.cells:
             raise ValueError("no training frames")
         self.step = 0
+        self.best: dict | None = None  # {"step", "score", "val"} of best_model.pt
 
     # ------------------------------------------------------------ checkpoints
 
@@ -249,6 +255,7 @@ class Trainer:
             "ema": self.ema.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "config": asdict(self.cfg),
+            "best": self.best,
         }
         with atomic_path(self.checkpoint_path) as tmp:
             torch.save(state, tmp)
@@ -264,6 +271,38 @@ class Trainer:
         self.ema.load_state_dict(state["ema"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.step = int(state["step"])
+        self.best = state.get("best")
+        return True
+
+    @property
+    def best_model_path(self) -> Path:
+        return self.out_dir / "best_model.pt"
+
+    def _info(self, **extra) -> dict:
+        cfg = self.cfg
+        return {
+            "steps": self.step,
+            "seed": cfg.seed,
+            "world_size": self.world,
+            "train_towns": [asdict(t) for t in cfg.data.train],
+            "val_towns": [asdict(t) for t in cfg.data.val],
+            "weights": "ema",
+            **extra,
+        }
+
+    def keep_if_best(self, val: dict) -> bool:
+        """Writes the EMA weights to ``best_model.pt`` when ``val`` is the best validation so far (rank 0)."""
+        select = self.cfg.val.select
+        if self.rank != 0 or not select or not val:
+            return False
+        missing = [k for k in select if k not in val]
+        if missing:
+            raise ValueError(f"val.select: {missing} are not validation figures (have {sorted(val)})")
+        score = float(sum(val[k] for k in select))
+        if self.best is not None and score < self.best["score"]:
+            return False
+        self.best = {"step": self.step, "score": score, "val": val}
+        save_model(self.best_model_path, self.ema, self._info(val=val))
         return True
 
     # ------------------------------------------------------------ steps
@@ -362,6 +401,7 @@ class Trainer:
             if self.step % cfg.checkpoint_every == 0 or done:
                 if self.step % cfg.val.every_steps == 0 or done:
                     entry["val"] = self.validate() if self.rank == 0 else {}
+                    entry["best"] = self.keep_if_best(entry["val"])
                 entry["mean_loss"] = float(np.mean([w["loss"] for w in window]))
                 entry["mean_top1"] = float(np.mean([w["top1"] for w in window]))
                 entry["mean_step_s"] = float(np.mean([w["step_s"] for w in window]))
@@ -375,15 +415,14 @@ class Trainer:
         bar.close()
         model_path = self.out_dir / "model.pt"
         if self.rank == 0:
-            info = {
-                "steps": self.step,
-                "seed": cfg.seed,
-                "world_size": self.world,
-                "train_towns": [asdict(t) for t in cfg.data.train],
-                "val_towns": [asdict(t) for t in cfg.data.val],
-                "weights": "ema",
-            }
-            save_model(model_path, self.ema, info)
+            save_model(self.out_dir / "last_model.pt", self.ema, self._info())
+            if self.best is not None and self.best_model_path.is_file():
+                best, info = load_model(self.best_model_path)
+                save_model(
+                    model_path, best, {**info, "selected": f"best {' + '.join(cfg.val.select)} of {self.step} steps"}
+                )
+            else:
+                save_model(model_path, self.ema, self._info())
             write_json_atomic(self.out_dir / "train_config.json", asdict(cfg))
         return model_path
 
