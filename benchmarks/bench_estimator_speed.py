@@ -29,9 +29,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench_sim_registration import sim_drive  # noqa: E402
 
+from factors.runs import StartConfig, build_estimator, load_estimator_config, prepare_inputs  # noqa: E402
 from geoloc.config import load_config  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
-from runners._estimators import StartConfig, build_estimator, load_estimator_config, prepare_inputs  # noqa: E402
 
 WINDOW = 100  # updates on each side of the step of interest
 

@@ -52,16 +52,16 @@ from _gtsam_kitti_example import (  # noqa: E402
     run_gtsam_kitti_example,
 )
 
-from geoloc.io.atomic import write_json_atomic  # noqa: E402
-from geoloc.io.gtsam_kitti import gtsam_kitti_drive  # noqa: E402
-from geoloc.metrics import evaluate_trajectory  # noqa: E402
-from runners._estimators import (  # noqa: E402
+from factors.runs import (  # noqa: E402
     ESTIMATORS,
     comparison_dict,
     format_table,
     load_run_configs,
     run_configs,
 )
+from geoloc.io.atomic import write_json_atomic  # noqa: E402
+from geoloc.io.gtsam_kitti import gtsam_kitti_drive  # noqa: E402
+from geoloc.metrics import evaluate_trajectory  # noqa: E402
 
 EVERY_N = 10
 PROFILE = "gtsam_kitti"

@@ -39,6 +39,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from factors.runs import load_run_configs, run_configs  # noqa: E402
 from geoloc.estimation.gating import chi2_quantile  # noqa: E402
 from geoloc.estimation.interface import Trajectory  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
@@ -47,7 +48,6 @@ from geoloc.sim.imu import ImuNoiseConfig, simulate_imu  # noqa: E402
 from geoloc.sim.measurements import simulate_pose_measurements  # noqa: E402
 from geoloc.sim.motion import random_drive_motion  # noqa: E402
 from geoloc.types import Drive, PoseSeries  # noqa: E402
-from runners._estimators import load_run_configs, run_configs  # noqa: E402
 
 ESTIMATORS = ("ekf", "isam2", "batch")
 LABELS = ("ekf", "isam2_online", "isam2_smoothed", "batch")

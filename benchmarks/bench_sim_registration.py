@@ -24,13 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from geoloc.config import load_config  # noqa: E402
-from geoloc.io.atomic import write_json_atomic  # noqa: E402
-from geoloc.sim.imu import ImuNoiseConfig, simulate_imu  # noqa: E402
-from geoloc.sim.measurements import simulate_pose_measurements  # noqa: E402
-from geoloc.sim.motion import random_drive_motion  # noqa: E402
-from geoloc.types import Drive, PoseSeries  # noqa: E402
-from runners._estimators import (  # noqa: E402
+from factors.runs import (  # noqa: E402
     StartConfig,
     comparison_dict,
     format_table,
@@ -38,6 +32,12 @@ from runners._estimators import (  # noqa: E402
     prepare_inputs,
     run_named,
 )
+from geoloc.config import load_config  # noqa: E402
+from geoloc.io.atomic import write_json_atomic  # noqa: E402
+from geoloc.sim.imu import ImuNoiseConfig, simulate_imu  # noqa: E402
+from geoloc.sim.measurements import simulate_pose_measurements  # noqa: E402
+from geoloc.sim.motion import random_drive_motion  # noqa: E402
+from geoloc.types import Drive, PoseSeries  # noqa: E402
 
 RATE_HZ = 10.0
 SIGMA_XY_M = 0.5

@@ -27,10 +27,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from factors.runs import load_profile, load_run_configs, run_configs  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.io.gtsam_kitti import gtsam_kitti_drive  # noqa: E402
 from geoloc.types import Drive  # noqa: E402
-from runners._estimators import load_profile, load_run_configs, run_configs  # noqa: E402
 
 PROFILE = "gtsam_kitti"
 KEY = "graph.imu.gyro_noise_density_radps_rthz"

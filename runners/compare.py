@@ -3,7 +3,8 @@ iSAM2, batch); prints the table, writes OUT/comparison.json, OUT/<estimator>.tum
 
 from __future__ import annotations
 
-from runners._estimators import ESTIMATORS, add_common_arguments, load_run_configs, overrides_of, run_command
+from factors.runs import ESTIMATORS, load_run_configs
+from runners._estimators import add_common_arguments, overrides_of, run_command
 
 
 def register(subparsers) -> None:

@@ -3,7 +3,8 @@ OUT/metrics.json and pictures."""
 
 from __future__ import annotations
 
-from runners._estimators import add_common_arguments, load_run_configs, overrides_of, run_command
+from factors.runs import load_run_configs
+from runners._estimators import add_common_arguments, overrides_of, run_command
 
 
 def register(subparsers) -> None:

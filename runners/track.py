@@ -3,7 +3,8 @@ also the fixed-lag smoothed trajectory). Writes OUT/<row>.tum, OUT/metrics.json 
 
 from __future__ import annotations
 
-from runners._estimators import add_common_arguments, load_run_configs, overrides_of, run_command
+from factors.runs import load_run_configs
+from runners._estimators import add_common_arguments, overrides_of, run_command
 
 ONLINE = ("ekf", "isam2", "imu_only")
 

@@ -9,13 +9,7 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from geoloc.io.generic_csv import write_generic_drive
-from geoloc.io.tum import read_tum
-from geoloc.sim.imu import ImuNoiseConfig, simulate_imu
-from geoloc.sim.measurements import simulate_pose_measurements
-from geoloc.sim.motion import random_drive_motion
-from geoloc.types import Drive, PoseSeries
-from runners._estimators import (
+from factors.runs import (
     ESTIMATORS,
     ROWS,
     MeasurementConfig,
@@ -25,6 +19,12 @@ from runners._estimators import (
     route_overrides,
     run_named,
 )
+from geoloc.io.generic_csv import write_generic_drive
+from geoloc.io.tum import read_tum
+from geoloc.sim.imu import ImuNoiseConfig, simulate_imu
+from geoloc.sim.measurements import simulate_pose_measurements
+from geoloc.sim.motion import random_drive_motion
+from geoloc.types import Drive, PoseSeries
 from runners.cli import main
 
 FAST = ["isam2.isam2.lag_s=2", "batch.batch.covariance=false"]

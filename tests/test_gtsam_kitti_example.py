@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from factors.runs import prepare_inputs  # noqa: E402
 from geoloc.io.gtsam_kitti import gtsam_kitti_drive  # noqa: E402
 from geoloc.metrics import evaluate_trajectory  # noqa: E402
-from runners._estimators import prepare_inputs  # noqa: E402
 
 _PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "_gtsam_kitti_example.py"
 

@@ -14,13 +14,13 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
+from factors.runs import load_run_configs, prepare_inputs, run_configs
 from geoloc.io.gtsam_kitti import gtsam_kitti_drive
 from geoloc.metrics import evaluate_trajectory
 from geoloc.sim.imu import ImuNoiseConfig, simulate_imu
 from geoloc.sim.measurements import simulate_pose_measurements
 from geoloc.sim.motion import random_drive_motion
 from geoloc.types import Drive, PoseMeasurement, PoseSeries
-from runners._estimators import load_run_configs, prepare_inputs, run_configs
 
 
 @lru_cache(maxsize=2)

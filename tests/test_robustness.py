@@ -9,13 +9,13 @@ from functools import cache, lru_cache
 import numpy as np
 import pytest
 
+from factors.runs import load_estimator_config, load_run_configs, run_configs
 from geoloc.metrics import evaluate_trajectory
 from geoloc.sim.faults import with_bursts, with_outage, with_outliers
 from geoloc.sim.imu import ImuNoiseConfig, simulate_imu
 from geoloc.sim.measurements import simulate_pose_measurements
 from geoloc.sim.motion import random_drive_motion
 from geoloc.types import Drive, PoseSeries
-from runners._estimators import load_estimator_config, load_run_configs, run_configs
 
 SEED = 7
 
