@@ -33,9 +33,6 @@ from geoloc.model.registration import crop_cov_to_world, peak_pose_crop
 
 __all__ = ["CalibrationConfig", "CalibratedRegistration", "calibrate_volume", "calibration_quality"]
 
-#: Quantiles of the chi-square distribution with 3 degrees of freedom.
-CHI2_3DOF = {0.99: 11.345, 0.999: 16.266, 0.9999: 21.108}
-
 
 @dataclass
 class CalibrationConfig:
@@ -68,7 +65,7 @@ class CalibrationConfig:
     cov_scale: float = 1.0
     max_translation_sigma_m: float = 5.0
     min_score: float = 0.0
-    max_mahalanobis_sq: float = CHI2_3DOF[0.999]
+    max_mahalanobis_sq: float = 16.27  # chi2_quantile(0.999, 3)
     z_from: str = "map"
 
     def __post_init__(self):

@@ -20,6 +20,8 @@ from factors.config import (
     Isam2EstimatorConfig,
     MeasurementFactorConfig,
 )
+from factors.runs import ESTIMATORS, load_estimator_config, load_run_configs
+from geoloc.calibration import CalibrationConfig
 from geoloc.config import ConfigError, check_ranges, config_dir, load_config
 from geoloc.estimation.ekf import EkfConfig
 from geoloc.io.dataset_config import DatasetConfig, load_dataset_config
@@ -33,10 +35,10 @@ from geoloc.sim.route import RouteConfig
 from geoloc.sim.sensors import CameraConfig, LidarConfig, SensorConfig
 from geoloc.sim.town import STYLES, TownConfig, load_town_config
 from geoloc.sim.world import WorldConfig
+from geoloc.tracking import load_tracking_config
 from geoloc.train.data import TrainDataConfig
 from geoloc.train.samples import AugmentConfig
 from geoloc.train.trainer import OptimConfig, TrainConfig, ValConfig
-from runners._estimators import ESTIMATORS, load_estimator_config, load_run_configs
 
 # ---------------------------------------------------------------- check_ranges on small schemas
 
@@ -312,6 +314,8 @@ def _load_train(rel: str):
 
 
 LOADERS = {
+    "calibration.yaml": lambda rel: load_config(CalibrationConfig, rel),
+    "tracking.yaml": lambda rel: load_tracking_config(rel),
     "datasets/generic_csv.yaml": lambda rel: load_dataset_config(rel),
     "datasets/gtsam_kitti.yaml": lambda rel: load_dataset_config(rel),
     "datasets/kitti360.yaml": lambda rel: load_dataset_config(rel),
@@ -345,7 +349,7 @@ def test_shipped_yaml_loads(rel):
 def test_shipped_estimator_yaml_equals_the_code_defaults(name):
     """One source: configs/estimators/*.yaml hold exactly the schema defaults (unit tests that build configs from
     code run what `geoloc compare` runs)."""
-    from runners._estimators import _schema, load_estimator_config
+    from factors.runs import _schema, load_estimator_config
 
     def differences(a, b, prefix=""):
         if dataclasses.is_dataclass(a):

@@ -18,7 +18,7 @@ from geoloc.model.drive_registration import draw_prior, recall_summary
 from geoloc.model.registration import RegistrationModel, Registrator
 from geoloc.train.cache import CachedDrive, load_ground
 
-__all__ = ["EvalResult", "draw_prior", "evaluate_cached", "recall_summary"]
+__all__ = ["EvalResult", "VolumeSet", "collect_volumes", "draw_prior", "evaluate_cached", "recall_summary"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,4 +98,73 @@ def evaluate_cached(
         truth=np.array([r[4] for r in rows]).reshape(-1, 3),
         score=np.array([r[5] for r in rows], np.float64),
         elapsed_s=np.array([r[6] for r in rows], np.float64),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class VolumeSet:
+    """Score volumes of frames registered at priors drawn from a Gaussian, for calibration (geoloc.calibration).
+
+    Attributes:
+        drive: drive name per frame, shape (F,).
+        frame: frame number, shape (F,).
+        prior: shape (F, 3): the prior means (x_m, y_m, yaw_rad), world frame, drawn from N(truth, prior_cov).
+        prior_cov: shape (3, 3), world frame.
+        truth: shape (F, 3).
+        scores: shape (F, R, 2D+1, 2D+1) float32; valid: same shape, bool.
+        rotations_deg: shape (R,); mpp: of the hypothesis grid.
+    """
+
+    drive: np.ndarray
+    frame: np.ndarray
+    prior: np.ndarray
+    prior_cov: np.ndarray
+    truth: np.ndarray
+    scores: np.ndarray
+    valid: np.ndarray
+    rotations_deg: np.ndarray
+    mpp: float
+
+
+def collect_volumes(
+    model: RegistrationModel | None,
+    cfg: ModelConfig,
+    drives: list[CachedDrive],
+    n_frames: int,
+    prior_cov: np.ndarray,
+    seed: int,
+    method: str = "learned",
+) -> VolumeSet:
+    """Registers ``n_frames`` frames spread evenly over ``drives`` with priors drawn from ``N(truth, prior_cov)``
+    (world (x_m, y_m, yaw_rad) covariance) and keeps their score volumes."""
+    device = next(model.parameters()).device.type if model is not None else "cpu"
+    reg = Registrator(model, cfg, method=method, device=device)
+    index = [(d, i) for d, drive in enumerate(drives) for i in range(len(drive.frames))]
+    if n_frames < len(index):
+        index = [index[k] for k in np.linspace(0, len(index) - 1, n_frames).round().astype(int)]
+    tiles = {d: TileSource(drive.tiles_dir) for d, drive in enumerate(drives)}
+    L = np.linalg.cholesky(np.asarray(prior_cov, np.float64))
+    rows, scores, valid = [], [], []
+    with torch.inference_mode():
+        for d, i in index:
+            drive = drives[d]
+            rng = np.random.default_rng([seed, d, int(drive.frames[i]), 7])
+            truth = drive.xy_yaw[i]
+            prior = truth + L @ rng.normal(size=3)
+            prior[2] = wrap_angle_rad(prior[2])
+            crop = tiles[d].crop_local(LocalFrame(drive.anchor), *prior, cfg.mpp, cfg.aerial_size_px)
+            vol = reg.volume(load_ground(drive.frame_path(i)), crop)
+            scores.append(vol.scores[0].float().cpu().numpy())
+            valid.append(vol.valid[0].cpu().numpy())
+            rows.append((drive.name, int(drive.frames[i]), prior, truth))
+    return VolumeSet(
+        drive=np.array([r[0] for r in rows]),
+        frame=np.array([r[1] for r in rows], np.int64),
+        prior=np.array([r[2] for r in rows]).reshape(-1, 3),
+        prior_cov=np.asarray(prior_cov, np.float64),
+        truth=np.array([r[3] for r in rows]).reshape(-1, 3),
+        scores=np.stack(scores),
+        valid=np.stack(valid),
+        rotations_deg=np.asarray(reg.rotations_deg, np.float64),
+        mpp=float(cfg.mpp),
     )

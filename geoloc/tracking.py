@@ -1,0 +1,374 @@
+"""The closed loop (paper III-E and III-F): predict -> crop -> register -> calibrate -> update.
+
+For every registered frame the estimator's own prediction (never the ground truth) centres and turns the aerial
+crop; the frame's images and lidar scan are registered against it (:class:`geoloc.model.registration.Registrator`),
+the score volume is calibrated with the prediction as the prior (:mod:`geoloc.calibration`), and an accepted
+registration updates the estimator as a :class:`~geoloc.types.PoseMeasurement`. Any estimator behind
+:class:`geoloc.estimation.interface.Estimator` runs this loop: the EKF, online iSAM2, or a batch smoother stepped
+causally.
+
+Lost track: when the prediction's position sigma exceeds ``lost.max_position_sigma_m`` or ``lost.max_rejections``
+registrations in a row were rejected, the tracker is *lost*: it registers with a wider search (translations and
+rotations, :class:`LostConfig`) and a prior widened by that search, until a registration is accepted again
+(*recovered*). Every loss and recovery is an event of the result.
+
+Faults never stop the loop: a frame without a scan or images, an image that does not decode, a prior outside the
+aerial imagery are recorded (status ``skipped`` with the reason) and the estimator goes on with the IMU.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import ClassVar
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from geoloc.aerial import TileSource
+from geoloc.calibration import CalibratedRegistration, CalibrationConfig, calibrate_volume
+from geoloc.config import load_config
+from geoloc.estimation.interface import EstimationError, Estimator, InitialState, Trajectory
+from geoloc.geo import LocalFrame
+from geoloc.model.config import ModelConfig
+from geoloc.model.lifting import prepare_ground
+from geoloc.model.registration import RegistrationModel, Registrator
+from geoloc.types import Drive, Frame, ImuSamples, PoseMeasurement
+
+__all__ = [
+    "LostConfig",
+    "TrackingConfig",
+    "RegistrationRecord",
+    "TrackEvent",
+    "TrackingResult",
+    "FrameRegistrar",
+    "track",
+    "registration_frames",
+    "load_tracking_config",
+]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class LostConfig:
+    """When the tracker counts itself lost, and how it searches then.
+
+    Attributes:
+        max_position_sigma_m: lost when the prediction's largest position sigma exceeds this.
+        max_rejections: lost after this many rejected registrations in a row.
+        wide_search_radius_m: translations searched while lost, each axis.
+        wide_n_rotations: rotation hypotheses while lost ...
+        wide_max_rotation_deg: ... from -max to +max, evenly spaced.
+    """
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "max_position_sigma_m": ">0",
+        "max_rejections": ">=1",
+        "wide_search_radius_m": ">0",
+        "wide_n_rotations": ">=1",
+        "wide_max_rotation_deg": ">=0",
+    }
+
+    max_position_sigma_m: float = 4.0
+    max_rejections: int = 5
+    wide_search_radius_m: float = 24.0
+    wide_n_rotations: int = 41
+    wide_max_rotation_deg: float = 20.0
+
+
+@dataclass
+class TrackingConfig:
+    """The closed loop (``configs/tracking.yaml``).
+
+    Attributes:
+        register_every_n: register every n-th frame that has sensor data (the others are epochs without one).
+        calibration: score volume -> measurement.
+        lost: losing and recovering track.
+    """
+
+    RANGES: ClassVar[dict[str, str]] = {"register_every_n": ">=1"}
+
+    register_every_n: int = 1
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    lost: LostConfig = field(default_factory=LostConfig)
+
+
+def load_tracking_config(path: str | None = "tracking.yaml", overrides: Sequence[str] = ()) -> TrackingConfig:
+    """``configs/tracking.yaml`` over ``configs/calibration.yaml`` (its ``calibration`` section), then overrides."""
+    return load_config(TrackingConfig, path, overrides, sections={"calibration": "calibration.yaml"})
+
+
+@dataclass(frozen=True, eq=False)
+class RegistrationRecord:
+    """One registration attempt of the loop.
+
+    Attributes:
+        t_s: the frame's time.
+        frame: the frame's number.
+        wide: registered with the wide (lost) search.
+        prior_xy_yaw: the prediction the crop was taken at (x_m, y_m, yaw_rad), world frame, shape (3,).
+        prior_cov: the covariance the calibration used as the prior's (widened while lost), shape (3, 3).
+        status: ``accepted``, ``rejected`` (by the calibration's heuristic) or ``skipped`` (a fault).
+        reason: why it was rejected or skipped.
+        calibrated: the calibrated registration (None when skipped).
+        elapsed_s: reading, networks, matching and calibration.
+    """
+
+    t_s: float
+    frame: int
+    wide: bool
+    prior_xy_yaw: np.ndarray
+    prior_cov: np.ndarray
+    status: str
+    reason: str = ""
+    calibrated: CalibratedRegistration | None = None
+    elapsed_s: float = 0.0
+
+    @property
+    def measurement(self) -> PoseMeasurement | None:
+        """The measurement an estimator is updated with (None unless accepted)."""
+        c = self.calibrated
+        if self.status != "accepted" or c is None:
+            return None
+        return PoseMeasurement(self.t_s, c.xy_yaw[:2], float(c.xy_yaw[2]), c.cov, "registration")
+
+
+@dataclass(frozen=True)
+class TrackEvent:
+    """A loss or recovery of track: ``kind`` is ``lost`` or ``recovered``, ``t_s`` when, ``reason`` why."""
+
+    t_s: float
+    kind: str
+    reason: str
+
+
+@dataclass(frozen=True, eq=False)
+class TrackingResult:
+    """What the loop produced.
+
+    Attributes:
+        causal: the estimator's causal trajectory; final: its final (smoothed) trajectory.
+        records: every registration attempt, time-ordered.
+        events: losses and recoveries.
+        wall_s: the whole loop.
+    """
+
+    causal: Trajectory
+    final: Trajectory
+    records: tuple[RegistrationRecord, ...]
+    events: tuple[TrackEvent, ...]
+    wall_s: float
+
+    @property
+    def measurements(self) -> tuple[PoseMeasurement, ...]:
+        """The accepted registrations as measurements (what a smoother of the same drive can reuse)."""
+        return tuple(m for m in (r.measurement for r in self.records) if m is not None)
+
+    def counts(self) -> dict:
+        """Attempts by status, losses and recoveries, and whether the loop ended lost."""
+        status = [r.status for r in self.records]
+        kinds = [e.kind for e in self.events]
+        return {
+            "registrations": len(status),
+            "accepted": status.count("accepted"),
+            "rejected": status.count("rejected"),
+            "skipped": status.count("skipped"),
+            "wide": sum(r.wide for r in self.records),
+            "losses": kinds.count("lost"),
+            "recoveries": kinds.count("recovered"),
+            "ended_lost": bool(kinds and kinds[-1] == "lost"),
+            "seconds_per_registration": float(np.mean([r.elapsed_s for r in self.records])) if status else None,
+        }
+
+
+def _wide_config(cfg: ModelConfig, lost: LostConfig) -> ModelConfig:
+    """The model config of the wide search: a larger crop (the networks are convolutional), more rotations."""
+    search_px = int(math.ceil(lost.wide_search_radius_m / cfg.mpp))
+    return replace(
+        cfg,
+        aerial_size_px=cfg.grid_size_px + 2 * search_px,
+        search_radius_m=lost.wide_search_radius_m,
+        n_rotations=lost.wide_n_rotations,
+        max_rotation_deg=lost.wide_max_rotation_deg,
+        rotation_power=1.0,
+    )
+
+
+class FrameRegistrar:
+    """A frame and a prior -> a calibrated registration, or why there is none.
+
+    Args:
+        model: the registration model (``None`` with ``method='ncc'``).
+        model_cfg: its config.
+        drive: the drive whose frames are registered (its rig and geo anchor are used).
+        tiles: the drive's aerial imagery.
+        cfg: the loop's config (calibration, wide search).
+        method: ``learned`` or ``ncc``.
+        device: where the networks run.
+    """
+
+    def __init__(
+        self,
+        model: RegistrationModel | None,
+        model_cfg: ModelConfig,
+        drive: Drive,
+        tiles: TileSource,
+        cfg: TrackingConfig | None = None,
+        method: str = "learned",
+        device: str = "cpu",
+    ):
+        if drive.rig is None or drive.anchor is None:
+            raise ValueError(f"{drive.root or drive.name}: registration needs the rig calibration and the geo anchor")
+        self.cfg = cfg or TrackingConfig()
+        self.drive = drive
+        self.tiles = tiles
+        self.frame_local = LocalFrame(drive.anchor)
+        self.normal = Registrator(model, model_cfg, method=method, device=device)
+        self.wide = Registrator(model, _wide_config(model_cfg, self.cfg.lost), method=method, device=device)
+
+    def register(self, frame: Frame, prior_xy_yaw: np.ndarray, prior_cov: np.ndarray, wide: bool = False):
+        """Registers one frame with the search centred on ``prior_xy_yaw`` (world) and calibrates it.
+
+        Returns:
+            A :class:`RegistrationRecord`; faults (missing or unreadable sensor data, no aerial imagery around the
+            prior) give status ``skipped``, never an exception.
+        """
+        t0 = time.perf_counter()
+        reg = self.wide if wide else self.normal
+        cfg = reg.cfg
+        prior = np.asarray(prior_xy_yaw, np.float64)
+        prior_cov = np.asarray(prior_cov, np.float64)
+
+        def skipped(reason: str) -> RegistrationRecord:
+            return RegistrationRecord(frame.t_s, frame.index, wide, prior, prior_cov, "skipped", reason,
+                                      elapsed_s=time.perf_counter() - t0)  # fmt: skip
+
+        if frame.scan_path is None or not frame.image_paths:
+            return skipped(f"missing {', '.join(frame.missing) or 'sensor data'}")
+        try:
+            images = {name: frame.load_image(name) for name in frame.image_paths}
+            ground = prepare_ground(
+                images, frame.load_scan(), self.drive.rig, reach_m=cfg.reach_m, target_pixels=cfg.ground_pixels,
+                voxel_m=cfg.voxel_m, max_points=cfg.max_points, rng=np.random.default_rng(frame.index),
+            )  # fmt: skip
+            crop = self.tiles.crop_local(self.frame_local, *prior, cfg.mpp, cfg.aerial_size_px)
+        except (OSError, ValueError) as e:
+            return skipped(str(e))
+        if crop.valid.mean() < cfg.alpha:
+            return skipped(f"aerial imagery covers {100 * crop.valid.mean():.0f} % of the crop")
+        with torch.inference_mode():
+            vol = reg.volume(ground, crop)
+        scores = vol.scores[0].double().cpu().numpy()
+        valid = vol.valid[0].cpu().numpy()
+        if not valid.any():
+            return skipped("no hypothesis overlaps the aerial imagery enough")
+        c = calibrate_volume(scores, valid, vol.rotations_deg, vol.mpp, prior, prior_cov, self.cfg.calibration)
+        status = "accepted" if c.accepted else "rejected"
+        return RegistrationRecord(frame.t_s, frame.index, wide, prior, prior_cov, status, c.reason, c,
+                                  time.perf_counter() - t0)  # fmt: skip
+
+
+def registration_frames(drive: Drive, t0_s: float, every_n: int) -> list[Frame]:
+    """Every ``every_n``-th frame of the drive after ``t0_s`` (frames with missing data included: they are
+    attempted and recorded as skipped)."""
+    frames = [f for f in drive.frames if f.t_s > t0_s]
+    return frames[:: max(1, int(every_n))]
+
+
+def _position_sigma_m(cov_xy_yaw: np.ndarray) -> float:
+    w = np.linalg.eigvalsh(0.5 * (cov_xy_yaw[:2, :2] + cov_xy_yaw[:2, :2].T))
+    return float(math.sqrt(max(float(w.max()), 0.0)))
+
+
+def track(
+    estimator: Estimator,
+    imu: ImuSamples,
+    frames: Sequence[Frame],
+    registrar: FrameRegistrar,
+    initial: InitialState,
+    t0_s: float,
+    extra_epochs_t_s: np.ndarray | None = None,
+    progress: bool = False,
+) -> TrackingResult:
+    """Runs the closed loop of one estimator over a drive.
+
+    Args:
+        estimator: any estimator (it is initialised here).
+        imu: the drive's IMU samples, time-ordered.
+        frames: the frames to register (:func:`registration_frames`), time-ordered.
+        registrar: registers a frame at a prior.
+        initial: the initial state at ``t0_s``.
+        t0_s: start time.
+        extra_epochs_t_s: more epochs without a registration (e.g. ground-truth times, for evaluation).
+        progress: a progress bar over the epochs.
+
+    Returns:
+        The trajectories, every registration attempt and every loss and recovery.
+
+    Raises:
+        EstimationError: the estimator failed (as :func:`geoloc.estimation.interface.run_estimator`).
+    """
+    t_start = time.perf_counter()
+    lost_cfg = registrar.cfg.lost
+    by_time = {float(f.t_s): f for f in frames if f.t_s > t0_s}
+    epochs = np.array(sorted(by_time), np.float64)
+    if extra_epochs_t_s is not None:
+        epochs = np.unique(np.concatenate([epochs, np.asarray(extra_epochs_t_s, np.float64)]))
+    epochs = epochs[epochs > t0_s]
+    wide_sigma_m = lost_cfg.wide_search_radius_m / 3.0
+    wide_sigma_rad = math.radians(lost_cfg.wide_max_rotation_deg) / 3.0
+    estimator.initialize(t0_s, initial)
+    j = int(np.searchsorted(imu.t_s, t0_s, side="left"))
+    records: list[RegistrationRecord] = []
+    events: list[TrackEvent] = []
+    lost, rejections = False, 0
+    for t in tqdm(epochs, desc=f"track {estimator.name}", unit="epoch", disable=not progress, leave=False):
+        k = int(np.searchsorted(imu.t_s, t, side="right"))
+        if k > j:
+            estimator.add_imu(imu.rows(j, k))
+            j = k
+        m = None
+        frame = by_time.get(float(t))
+        if frame is not None:
+            pred = estimator.predict(float(t))
+            sigma_m = _position_sigma_m(pred.cov_xy_yaw)
+            if not lost and (sigma_m > lost_cfg.max_position_sigma_m or rejections >= lost_cfg.max_rejections):
+                why = (f"position sigma {sigma_m:.1f} m" if sigma_m > lost_cfg.max_position_sigma_m
+                       else f"{rejections} registrations rejected in a row")  # fmt: skip
+                lost = True
+                events.append(TrackEvent(float(t), "lost", why))
+                log.info("%s: lost track at t=%.2f s (%s)", estimator.name, t, why)
+            prior_cov = np.array(pred.cov_xy_yaw, np.float64)
+            if lost:  # the prediction is not to be trusted: widen the prior's window to the wide search
+                prior_cov = prior_cov + np.diag([wide_sigma_m**2, wide_sigma_m**2, wide_sigma_rad**2])
+            rec = registrar.register(frame, pred.xy_yaw, prior_cov, wide=lost)
+            records.append(rec)
+            if rec.status == "skipped":
+                log.warning("%s: frame %d not registered: %s", estimator.name, frame.index, rec.reason)
+            elif rec.status == "rejected":
+                rejections += 1
+            else:
+                rejections = 0
+                m = rec.measurement
+                if lost:
+                    lost = False
+                    events.append(TrackEvent(float(t), "recovered", "registration accepted"))
+                    log.info("%s: recovered at t=%.2f s", estimator.name, t)
+        try:
+            state = estimator.step(float(t), m)
+        except (RuntimeError, np.linalg.LinAlgError) as e:
+            raise EstimationError(f"{estimator.name}: failed at the epoch t={t:.3f} s: {e}") from e
+        if not np.isfinite(state.T_world_body).all():
+            raise EstimationError(f"{estimator.name}: non-finite state at the epoch t={t:.3f} s")
+    return TrackingResult(
+        causal=estimator.causal_trajectory(),
+        final=estimator.final_trajectory(),
+        records=tuple(records),
+        events=tuple(events),
+        wall_s=time.perf_counter() - t_start,
+    )

@@ -1,0 +1,113 @@
+"""The closed loop (geoloc.tracking) on a small simulated drive with the shipped model and the EKF: the crop is
+centred on the estimator's prediction, never the ground truth; a start 3 m off is pulled in; a start with a wide
+covariance is tracked lost, searched wide and recovered; faults (a missing scan, a corrupt image, missing aerial
+tiles) are recorded and tracking goes on."""
+
+from __future__ import annotations
+
+import math
+import shutil
+
+import numpy as np
+import pytest
+from train_fixtures import TINY_SIM
+
+from geoloc.aerial import TileSource
+from geoloc.config import load_config
+from geoloc.estimation.ekf import EkfConfig, EkfEstimator
+from geoloc.estimation.interface import InitialState
+from geoloc.geometry import T_from_xy_yaw
+from geoloc.io.drive import open_drive
+from geoloc.model.registration import load_model
+from geoloc.sim.drive import load_simulation_config, simulate_drive
+from geoloc.tracking import FrameRegistrar, load_tracking_config, registration_frames, track
+
+DRIVE = ["seed=21", "style=suburban", *[o for o in TINY_SIM if not o.startswith("duration_s")], "duration_s=12"]
+
+
+@pytest.fixture(scope="module")
+def sim_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("track_drive")
+    simulate_drive(root, load_simulation_config("sim/default.yaml", DRIVE), progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model()[0]
+
+
+def run_loop(root, model, offset_xy_m=(0.0, 0.0), sigma_xy_m=1.0, cfg=None):
+    drive = open_drive(root)
+    gt = drive.ground_truth
+    t0 = float(gt.t_s[0])
+    x, y, yaw = gt.xy_yaw[0]
+    T0 = T_from_xy_yaw(x + offset_xy_m[0], y + offset_xy_m[1], yaw, float(gt.T_world_body[0, 2, 3]))
+    vel = (gt.T_world_body[1, :3, 3] - gt.T_world_body[0, :3, 3]) / (gt.t_s[1] - gt.t_s[0])
+    initial = InitialState(T0, np.diag([sigma_xy_m**2, sigma_xy_m**2, math.radians(1.0) ** 2]), vel, 0.5)
+    est = EkfEstimator(load_config(EkfConfig, "estimators/ekf.yaml"), drive.rig.T_body_imu)
+    cfg = cfg or load_tracking_config()
+    registrar = FrameRegistrar(model, model.cfg, drive, TileSource(root / "aerial"), cfg)
+    frames = registration_frames(drive, t0, cfg.register_every_n)
+    res = track(est, drive.imu, frames, registrar, initial, t0, gt.t_s)
+    return drive, res
+
+
+def final_error_m(drive, res) -> float:
+    gt = drive.ground_truth
+    i = int(np.argmin(np.abs(gt.t_s - res.causal.t_s[-1])))
+    return float(np.linalg.norm(res.causal.xy_yaw[-1, :2] - gt.xy_yaw[i, :2]))
+
+
+@pytest.mark.slow
+def test_pulls_in_a_start_3m_off_and_crops_at_the_prediction(sim_root, model):
+    drive, res = run_loop(sim_root, model, offset_xy_m=(3.0, 0.0), sigma_xy_m=3.0)
+    first = res.records[0]
+    gt = drive.ground_truth
+    i = int(np.argmin(np.abs(gt.t_s - first.t_s)))
+    # the first crop sits where the IMU carried the offset start, about 3 m from the truth
+    assert np.linalg.norm(first.prior_xy_yaw[:2] - gt.xy_yaw[i, :2]) > 2.0
+    counts = res.counts()
+    assert counts["registrations"] == len(registration_frames(drive, float(gt.t_s[0]), 1)) >= 10
+    assert counts["accepted"] >= 0.7 * counts["registrations"] and counts["skipped"] == 0
+    assert final_error_m(drive, res) < 1.0, [r.status for r in res.records]
+    assert len(res.measurements) == counts["accepted"]
+
+
+@pytest.mark.slow
+def test_lost_then_recovered(sim_root, model):
+    """A start 10 m off with sigma 8 m: lost from the first frame (sigma over 4 m), searched wide, recovered."""
+    drive, res = run_loop(sim_root, model, offset_xy_m=(6.0, -8.0), sigma_xy_m=8.0)
+    kinds = [e.kind for e in res.events]
+    assert kinds[:2] == ["lost", "recovered"], res.events
+    assert res.records[0].wide and "position sigma" in res.events[0].reason
+    assert not res.counts()["ended_lost"]
+    assert final_error_m(drive, res) < 1.5
+
+
+@pytest.mark.slow
+def test_faults_are_recorded_and_tracking_goes_on(sim_root, model, tmp_path):
+    """A scan deleted, an image overwritten with garbage: those frames are skipped with the reason, the others
+    registered. Then every aerial tile removed: every frame skipped, the EKF goes on with the IMU alone."""
+    root = tmp_path / "faulty"
+    shutil.copytree(sim_root, root)
+    drive = open_drive(root)
+    frames = [f for f in drive.frames if f.scan_path is not None]
+    frames[2].scan_path.unlink()
+    img = next(iter(frames[4].image_paths.values()))
+    img.write_bytes(b"not a png")
+    drive2, res = run_loop(root, model)
+    by_frame = {r.frame: r for r in res.records}
+    assert by_frame[frames[2].index].status == "skipped" and by_frame[frames[2].index].reason.startswith("missing")
+    assert by_frame[frames[4].index].status == "skipped"
+    assert img.name in by_frame[frames[4].index].reason
+    assert sum(r.status == "accepted" for r in res.records) >= len(res.records) - 4
+    # now without aerial imagery: every frame skipped, the EKF runs on the IMU
+    shutil.rmtree(root / "aerial")
+    (root / "aerial").mkdir()
+    shutil.copy(sim_root / "aerial" / "layout.json", root / "aerial" / "layout.json")
+    _, res = run_loop(root, model)
+    assert all(r.status == "skipped" for r in res.records)
+    faulty = {frames[2].index, frames[4].index}
+    assert all("aerial imagery covers 0 %" in r.reason for r in res.records if r.frame not in faulty)
+    assert np.isfinite(res.causal.T_world_body).all()
