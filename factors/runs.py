@@ -63,6 +63,7 @@ __all__ = [
     "build_estimator",
     "prepare_inputs",
     "run_named",
+    "evaluate_rows",
     "format_table",
     "comparison_dict",
 ]
@@ -488,6 +489,21 @@ def run_named(
             n_down,
             n_resets,
         )
+    return evaluate_rows(name, est, causal, final, runtime, inputs, metrics_cfg, extra)
+
+
+def evaluate_rows(
+    name: str,
+    est: Estimator,
+    causal: Trajectory,
+    final: Trajectory,
+    runtime_s: float,
+    inputs: RunInputs,
+    metrics_cfg: MetricsConfig | None = None,
+    extra: dict | None = None,
+) -> list[EstimatorRun]:
+    """The comparison rows of one estimator's run (``isam2``: online and smoothed; ``batch``: the final
+    trajectory; others: the causal one), evaluated against the ground truth at the inputs' epochs."""
     if name == "isam2":
         rows = [("isam2_online", causal), ("isam2_smoothed", final)]
     elif name == "batch":
@@ -502,7 +518,7 @@ def run_named(
             m_all = evaluate_trajectory(traj, inputs.ground_truth, metrics_cfg, t_eval_s=inputs.epochs_t_s)
             if len(inputs.held_out_t_s):
                 m_held = evaluate_trajectory(traj, inputs.ground_truth, metrics_cfg, t_eval_s=inputs.held_out_t_s)
-        out.append(EstimatorRun(label, traj, runtime, m_all, m_held, est, extra))
+        out.append(EstimatorRun(label, traj, runtime_s, m_all, m_held, est, dict(extra or {})))
     return out
 
 

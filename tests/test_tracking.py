@@ -111,3 +111,27 @@ def test_faults_are_recorded_and_tracking_goes_on(sim_root, model, tmp_path):
     faulty = {frames[2].index, frames[4].index}
     assert all("aerial imagery covers 0 %" in r.reason for r in res.records if r.frame not in faulty)
     assert np.isfinite(res.causal.T_world_body).all()
+
+
+@pytest.mark.slow
+def test_closed_loop_every_estimator(sim_root, model, tmp_path):
+    """factors.closed_loop on the drive: IMU-only, the EKF and iSAM2 loops, batch on iSAM2's registrations and the
+    second pass; every registered estimator within a metre, and the registrations written and read back."""
+    from factors.closed_loop import CLOSED_LOOP_ROWS, run_closed_loop, write_registrations
+    from factors.runs import ESTIMATORS, load_run_configs
+    from geoloc.io.generic_csv import read_measurements_csv
+
+    drive = open_drive(sim_root)
+    res = run_closed_loop(drive, model, TileSource(sim_root / "aerial"), load_run_configs(ESTIMATORS),
+                          load_tracking_config())  # fmt: skip
+    rows = {r.label: r for r in res.runs}
+    assert tuple(rows) == CLOSED_LOOP_ROWS
+    for label in CLOSED_LOOP_ROWS[1:]:
+        assert rows[label].metrics.ape_mean_m < 1.0, (label, rows[label].metrics.ape_mean_m)
+    assert rows["ekf"].extra["registration"]["accepted"] >= 8
+    assert rows["batch_2nd_pass"].extra["registration"]["registrations"] == len(res.second_pass) >= 10
+    write_registrations(tmp_path, "isam2", res.loops["isam2"].records)
+    back = read_measurements_csv(tmp_path / "measurements_isam2.csv")
+    assert len(back) == len(res.loops["isam2"].measurements)
+    lines = (tmp_path / "registrations_isam2.csv").read_text().splitlines()
+    assert len(lines) == 1 + len(res.loops["isam2"].records) and lines[0].startswith("frame,t_s,status")

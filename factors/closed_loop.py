@@ -1,0 +1,194 @@
+"""Geo-tracking a drive from its cameras, lidar and IMU: every estimator in the closed loop, side by side.
+
+- ``imu_only``: the IMU alone (no registration);
+- ``ekf`` and ``isam2``: each runs its own closed loop (:func:`geoloc.tracking.track`): its prediction centres
+  the search, its accepted registrations update it; iSAM2 gives two rows, online (causal) and smoothed;
+- ``batch``: batch smoothing of the full drive with the registrations the iSAM2 loop accepted (the EKF's when
+  iSAM2 did not run): the networks are not run again;
+- ``batch_2nd_pass``: every frame re-registered around the batch trajectory (its marginal covariance widened by
+  ``second_pass_prior_sigma``, so the window is the smoother's, not the first registration's), then smoothed
+  again.
+
+The registrations of each loop are kept in the result (and written by :func:`write_registrations`) so that
+smoothing again reuses them.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from factors.runs import (
+    EstimatorRun,
+    RunConfigs,
+    RunInputs,
+    _statistics,
+    build_estimator,
+    evaluate_rows,
+    prepare_inputs,
+    run_named,
+)
+from geoloc.aerial import TileSource
+from geoloc.io.atomic import write_text_atomic
+from geoloc.io.generic_csv import write_measurements_csv
+from geoloc.model.registration import RegistrationModel
+from geoloc.tracking import (
+    FrameRegistrar,
+    RegistrationRecord,
+    TrackingConfig,
+    TrackingResult,
+    registration_frames,
+    track,
+)
+from geoloc.types import Drive
+
+__all__ = ["ClosedLoopResult", "run_closed_loop", "reregister", "write_registrations", "CLOSED_LOOP_ROWS"]
+
+log = logging.getLogger(__name__)
+
+CLOSED_LOOP_ROWS = ("imu_only", "ekf", "isam2_online", "isam2_smoothed", "batch", "batch_2nd_pass")
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopResult:
+    """What :func:`run_closed_loop` produced.
+
+    Attributes:
+        inputs: the prepared inputs (IMU, start, evaluation epochs) shared by every estimator.
+        runs: the comparison rows (:data:`CLOSED_LOOP_ROWS`, those that ran).
+        loops: estimator name -> its closed loop (``ekf``, ``isam2``).
+        second_pass: the re-registrations around the batch trajectory (empty without a second pass).
+    """
+
+    inputs: RunInputs
+    runs: tuple[EstimatorRun, ...]
+    loops: dict[str, TrackingResult]
+    second_pass: tuple[RegistrationRecord, ...] = ()
+
+
+def reregister(
+    frames: Sequence, trajectory, registrar: FrameRegistrar, floor_sigma_m: float, floor_sigma_deg: float
+) -> tuple[RegistrationRecord, ...]:
+    """Registers every frame again with the search centred on ``trajectory`` (nearest epoch within 50 ms) and
+    its covariance plus the floor as the prior."""
+    floor = np.diag([floor_sigma_m**2, floor_sigma_m**2, math.radians(floor_sigma_deg) ** 2])
+    xy_yaw = trajectory.xy_yaw
+    out = []
+    for f in frames:
+        k = int(np.argmin(np.abs(trajectory.t_s - f.t_s)))
+        if abs(trajectory.t_s[k] - f.t_s) > 0.05:
+            continue
+        cov = np.asarray(trajectory.cov_xy_yaw[k], np.float64)
+        cov = floor if not np.isfinite(cov).all() else cov + floor
+        out.append(registrar.register(f, xy_yaw[k], cov))
+    return tuple(out)
+
+
+def run_closed_loop(
+    drive: Drive,
+    model: RegistrationModel | None,
+    tiles: TileSource,
+    cfg: RunConfigs,
+    tracking: TrackingConfig,
+    second_pass: bool = True,
+    second_pass_prior_sigma: tuple[float, float] = (1.0, 1.0),
+    method: str = "learned",
+    progress: bool = False,
+) -> ClosedLoopResult:
+    """Runs the estimators of ``cfg`` (in the order ``imu_only``, ``ekf``, ``isam2``, ``batch``) on a drive with
+    images, lidar and aerial tiles, registering in the loop (see the module docstring).
+
+    Args:
+        drive: the drive (frames, IMU, rig, geo anchor; ground truth for the start and the evaluation).
+        model: the registration model (None with ``method='ncc'``).
+        tiles: the drive's aerial imagery.
+        cfg: the estimators' configs, start, metrics, validation (:func:`factors.runs.load_run_configs`).
+        tracking: the loop's config (registration rate, calibration, lost track).
+        second_pass: re-register around the batch trajectory and smooth again.
+        second_pass_prior_sigma: (metres, degrees) added to the batch covariance as the second pass's prior.
+        method: ``learned`` or ``ncc``.
+        progress: progress bars.
+    """
+    validation = replace(cfg.validation, min_measurements=0)  # the drive's own measurements are not used
+    inputs = prepare_inputs(drive, cfg.start, cfg.measurements, validation)
+    inputs = replace(inputs, measurements=(), held_out_t_s=np.zeros(0))  # the loop makes its own
+    model_cfg = model.cfg if model is not None else None
+    if model_cfg is None:
+        from geoloc.model.config import ModelConfig
+
+        model_cfg = ModelConfig()
+    registrar = FrameRegistrar(model, model_cfg, drive, tiles, tracking, method=method)
+    frames = registration_frames(drive, inputs.t0_s, tracking.register_every_n)
+    log.info("%s: %d frames to register, %d epochs", drive.name, len(frames), len(inputs.epochs_t_s))
+    runs: list[EstimatorRun] = []
+    loops: dict[str, TrackingResult] = {}
+    names = [n for n in ("imu_only", "ekf", "isam2", "batch") if n in cfg.estimators]
+    for name in names:
+        est_cfg = cfg.estimators[name]
+        if name == "imu_only":
+            runs += run_named(name, inputs, est_cfg, cfg.metrics, progress)
+        elif name in ("ekf", "isam2"):
+            est = build_estimator(name, est_cfg, inputs.T_body_imu)
+            res = track(est, inputs.imu, frames, registrar, inputs.initial, inputs.t0_s, inputs.epochs_t_s, progress)
+            loops[name] = res
+            extra = {**_statistics(name, est), "registration": res.counts(), "events": [asdict(e) for e in res.events]}
+            runs += evaluate_rows(name, est, res.causal, res.final, res.wall_s, inputs, cfg.metrics, extra)
+    second: tuple[RegistrationRecord, ...] = ()
+    if "batch" in cfg.estimators:
+        source = loops.get("isam2") or loops.get("ekf")
+        if source is None:
+            raise ValueError("batch smoothing in the closed loop needs the registrations of the ekf or isam2 loop")
+        first = run_named("batch", replace(inputs, measurements=source.measurements), cfg.estimators["batch"],
+                          cfg.metrics, progress)  # fmt: skip
+        for r in first:
+            r.extra["registrations_from"] = "isam2" if "isam2" in loops else "ekf"
+        runs += first
+        if second_pass:
+            t0 = time.perf_counter()
+            second = reregister(frames, first[0].trajectory, registrar, *second_pass_prior_sigma)
+            meas = tuple(m for m in (r.measurement for r in second) if m is not None)
+            again = run_named("batch", replace(inputs, measurements=meas), cfg.estimators["batch"], cfg.metrics,
+                              progress)  # fmt: skip
+            elapsed = time.perf_counter() - t0
+            for r in again:
+                counts = {"registrations": len(second), "accepted": len(meas)}
+                runs.append(replace(r, label="batch_2nd_pass", runtime_s=elapsed,
+                                    trajectory=replace(r.trajectory, label="batch_2nd_pass"),
+                                    extra={**r.extra, "registration": counts}))  # fmt: skip
+    return ClosedLoopResult(inputs, tuple(runs), loops, second)
+
+
+RECORD_COLUMNS = (
+    "frame", "t_s", "status", "wide", "prior_x_m", "prior_y_m", "prior_yaw_rad", "prior_sigma_x_m", "prior_sigma_y_m",
+    "prior_sigma_yaw_rad", "x_m", "y_m", "yaw_rad", "sigma_x_m", "sigma_y_m", "sigma_yaw_rad", "score",
+    "translation_sigma_m", "mahalanobis_sq", "elapsed_s", "reason",
+)  # fmt: skip
+
+
+def write_registrations(out_dir: str | Path, name: str, records: Sequence[RegistrationRecord]) -> None:
+    """Writes ``OUT/registrations_<name>.csv`` (every attempt with a summary of its score volume) and
+    ``OUT/measurements_<name>.csv`` (the accepted ones in the generic CSV drive's format), atomically."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [",".join(RECORD_COLUMNS)]
+    for r in records:
+        c = r.calibrated
+        ps = np.sqrt(np.diag(r.prior_cov))
+        if c is not None:
+            sig = np.sqrt(np.diag(c.cov))
+            vals = [*c.xy_yaw, *sig, c.score, c.translation_sigma_m, c.mahalanobis_sq]
+        else:
+            vals = [float("nan")] * 9
+        row = [str(r.frame), repr(r.t_s), r.status, str(int(r.wide)), *map(repr, map(float, r.prior_xy_yaw)),
+               *map(repr, map(float, ps)), *map(repr, map(float, vals)), repr(r.elapsed_s),
+               '"' + r.reason.replace('"', "'") + '"']  # fmt: skip
+        lines.append(",".join(row))
+    write_text_atomic(out / f"registrations_{name}.csv", "\n".join(lines) + "\n")
+    meas = [m for m in (r.measurement for r in records) if m is not None]
+    write_measurements_csv(out / f"measurements_{name}.csv", meas)
