@@ -31,6 +31,7 @@ from factors.runs import (
     _statistics,
     build_estimator,
     evaluate_rows,
+    load_estimator_config,
     prepare_inputs,
     run_named,
 )
@@ -141,9 +142,11 @@ def run_closed_loop(
             runs += evaluate_rows(name, est, res.causal, res.final, res.wall_s, inputs, cfg.metrics, extra)
     second: tuple[RegistrationRecord, ...] = ()
     if "batch" in cfg.estimators:
+        if not loops:  # batch alone (geoloc smooth): its registrations come from an iSAM2 loop that is not a row
+            est = build_estimator("isam2", load_estimator_config("isam2"), inputs.T_body_imu)
+            loops["isam2"] = track(est, inputs.imu, frames, registrar, inputs.initial, inputs.t0_s,
+                                   inputs.epochs_t_s, progress)  # fmt: skip
         source = loops.get("isam2") or loops.get("ekf")
-        if source is None:
-            raise ValueError("batch smoothing in the closed loop needs the registrations of the ekf or isam2 loop")
         first = run_named("batch", replace(inputs, measurements=source.measurements), cfg.estimators["batch"],
                           cfg.metrics, progress)  # fmt: skip
         for r in first:

@@ -38,6 +38,7 @@ from geoloc.estimation.interface import Estimator, InitialState, Trajectory, run
 from geoloc.estimation.validate import ValidationConfig, validate_inputs
 from geoloc.geometry import T_from_xy_yaw
 from geoloc.metrics import MetricsConfig, TrajectoryMetrics, evaluate_trajectory
+from geoloc.tracking import TrackingConfig, load_tracking_config
 from geoloc.types import Drive, ImuSamples, PoseMeasurement, PoseSeries
 
 __all__ = [
@@ -86,7 +87,7 @@ SHARED_SECTIONS = {
     "batch": {"graph": "estimators/graph.yaml"},
 }
 #: the sections of a profile (configs/profiles/*.yaml)
-PROFILE_SECTIONS = ("start", "metrics", "measurements", "validation", *ESTIMATORS)
+PROFILE_SECTIONS = ("start", "metrics", "measurements", "validation", "tracking", *ESTIMATORS)
 TABLE_KEYS = ("ape_mean_m", "ape_rmse_m", "ape_median_m", "ape_max_m", "yaw_mean_deg", "tracked")
 
 
@@ -241,6 +242,7 @@ class RunConfigs:
         measurements: what is changed in the drive's measurements.
         validation: the input checks' policy (geoloc.estimation.validate).
         profile: the profile's file, or None.
+        tracking: the closed loop's config (geoloc.tracking), for drives registered in the loop.
     """
 
     estimators: Mapping[str, object]
@@ -249,6 +251,7 @@ class RunConfigs:
     measurements: MeasurementConfig
     validation: ValidationConfig = field(default_factory=ValidationConfig)
     profile: str | None = None
+    tracking: TrackingConfig = field(default_factory=load_tracking_config)
 
 
 def load_run_configs(
@@ -274,6 +277,7 @@ def load_run_configs(
         ),
         validation=load_config(ValidationConfig, None, [*pre("validation"), *ov["validation"]], name="validation"),
         profile=None if profile is None else profile.path,
+        tracking=load_tracking_config("tracking.yaml", [*pre("tracking"), *ov["tracking"]]),
     )
 
 
@@ -590,18 +594,18 @@ def comparison_dict(runs: Sequence[EstimatorRun], context: Mapping | None = None
 
 def route_overrides(overrides: Sequence[str], names: Sequence[str], default: str | None = None) -> dict[str, list[str]]:
     """Routes ``key=value`` overrides by their first key: ``start.``, ``metrics.``, ``measurements.``,
-    ``validation.`` and, with several estimators
+    ``validation.``, ``tracking.`` and, with several estimators
     (``default`` None, as in ``compare``), the estimator names (``isam2.isam2.lag_s=10``). With one estimator
     (``default``, as in ``track``/``smooth``) every other override is that estimator's (``isam2.lag_s=10``).
 
     Returns:
-        prefix -> overrides without the prefix (keys ``start``, ``metrics``, ``measurements``, ``validation`` and
-        ``names``).
+        prefix -> overrides without the prefix (keys ``start``, ``metrics``, ``measurements``, ``validation``,
+        ``tracking`` and ``names``).
 
     Raises:
         ValueError: an override that fits no prefix (``compare``).
     """
-    common = ("start", "metrics", "measurements", "validation")
+    common = ("start", "metrics", "measurements", "validation", "tracking")
     prefixes = common if default is not None else (*common, *names)
     out: dict[str, list[str]] = {p: [] for p in (*common, *names)}
     for item in overrides:

@@ -28,8 +28,6 @@ from typing import ClassVar
 import numpy as np
 
 from geoloc.geometry import rot_z
-from geoloc.model.matching import crop_to_world, hypothesis_poses
-from geoloc.model.registration import crop_cov_to_world, peak_pose_crop
 
 __all__ = ["CalibrationConfig", "CalibratedRegistration", "calibrate_volume", "calibration_quality"]
 
@@ -149,6 +147,10 @@ def calibrate_volume(
     Raises:
         ValueError: no valid hypothesis, or a prior covariance that is not positive definite.
     """
+    # local import: the configs of this module load without torch (geoloc.model imports it)
+    from geoloc.model.matching import crop_to_world, hypothesis_poses
+    from geoloc.model.registration import crop_cov_to_world, peak_pose_crop
+
     cfg = cfg or CalibrationConfig()
     scores = np.asarray(scores, np.float64)
     valid = np.asarray(valid, bool) & np.isfinite(scores)

@@ -23,10 +23,9 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from geoloc.aerial import TileSource
@@ -34,10 +33,11 @@ from geoloc.calibration import CalibratedRegistration, CalibrationConfig, calibr
 from geoloc.config import load_config
 from geoloc.estimation.interface import EstimationError, Estimator, InitialState, Trajectory
 from geoloc.geo import LocalFrame
-from geoloc.model.config import ModelConfig
-from geoloc.model.lifting import prepare_ground
-from geoloc.model.registration import RegistrationModel, Registrator
 from geoloc.types import Drive, Frame, ImuSamples, PoseMeasurement
+
+if TYPE_CHECKING:  # geoloc.model imports torch; the configs here load without it (the CLI starts fast)
+    from geoloc.model.config import ModelConfig
+    from geoloc.model.registration import RegistrationModel
 
 __all__ = [
     "LostConfig",
@@ -222,6 +222,8 @@ class FrameRegistrar:
         method: str = "learned",
         device: str = "cpu",
     ):
+        from geoloc.model.registration import Registrator
+
         if drive.rig is None or drive.anchor is None:
             raise ValueError(f"{drive.root or drive.name}: registration needs the rig calibration and the geo anchor")
         self.cfg = cfg or TrackingConfig()
@@ -238,6 +240,10 @@ class FrameRegistrar:
             A :class:`RegistrationRecord`; faults (missing or unreadable sensor data, no aerial imagery around the
             prior) give status ``skipped``, never an exception.
         """
+        import torch
+
+        from geoloc.model.lifting import prepare_ground
+
         t0 = time.perf_counter()
         reg = self.wide if wide else self.normal
         cfg = reg.cfg

@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+from pathlib import Path
 
-from factors.runs import EstimatorRun, RunConfigs, RunInputs, format_table, run_drive, write_outputs
+from factors.runs import EstimatorRun, RunConfigs, RunInputs, format_table, write_outputs
 
 __all__ = ["add_common_arguments", "overrides_of", "print_tables", "run_command"]
 
@@ -54,6 +55,21 @@ def add_common_arguments(parser) -> None:
     parser.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", dest="set_overrides", help="a config override"
     )
+    loop = parser.add_argument_group("registration in the loop (drives with images, lidar and aerial tiles)")
+    loop.add_argument(
+        "--registration",
+        choices=("auto", "loop", "drive"),
+        default="auto",
+        help="loop: register the drive's frames in each estimator's closed loop (geoloc.tracking); drive: use the "
+        "drive's own measurements (measurements.csv, GPS); auto (default): loop when the drive has frames and an "
+        "aerial tile folder",
+    )
+    loop.add_argument("--tiles", default=None, metavar="DIR", help="aerial tile folder (default DRIVE/aerial)")
+    loop.add_argument("--model", default=None, metavar="PATH|untrained", help="registration model (default: shipped)")
+    loop.add_argument("--method", choices=("learned", "ncc"), default="learned", help="registration method")
+    loop.add_argument(
+        "--no-second-pass", action="store_true", help="batch: no re-registration around the smoothed trajectory"
+    )
 
 
 def overrides_of(args) -> list[str]:
@@ -69,16 +85,52 @@ def print_tables(runs: Sequence[EstimatorRun], inputs: RunInputs) -> None:
         print(format_table(runs, held_out=True))
 
 
+def _tiles_dir(args, drive) -> Path | None:
+    """The aerial tile folder of a run: --tiles, else DRIVE/aerial when it exists."""
+    if args.tiles is not None:
+        if not Path(args.tiles).is_dir():
+            raise FileNotFoundError(f"--tiles {args.tiles}: not a folder")
+        return Path(args.tiles)
+    default = Path(drive.root or args.drive) / "aerial"
+    return default if default.is_dir() else None
+
+
 def run_command(args, cfg: RunConfigs, command: str, json_name: str) -> int:
-    """The body of ``geoloc track|smooth|compare``: runs ``cfg`` on ``args.drive``, prints the tables and writes
-    ``args.out`` (the trajectories, ``json_name`` and pictures) as one run (geoloc.io.run_folder: the folder is
+    """The body of ``geoloc track|smooth|compare``: runs ``cfg`` on ``args.drive`` (in the closed loop, or on the
+    drive's measurements: ``--registration``), prints the tables and writes ``args.out`` (the trajectories,
+    ``json_name``, the registrations of each loop, pictures) as one run (geoloc.io.run_folder: the folder is
     checked before any work, and replaced whole at the end). Returns the exit status 0."""
+    from factors.runs import run_configs
+    from geoloc.io.drive import open_drive
     from geoloc.io.run_folder import output_folder
 
     with output_folder(args.out, f"geoloc {command}") as folder:
-        drive, inputs, runs = run_drive(args.drive, args.sequence, cfg, not args.no_progress)
+        drive = open_drive(args.drive, args.sequence)
+        tiles = _tiles_dir(args, drive)
+        mode = args.registration
+        if mode == "auto":
+            mode = "loop" if drive.frames and tiles is not None else "drive"
+        context = {"drive": drive.name, "command": command, "profile": cfg.profile, "registration": mode}
+        if mode == "loop":
+            from factors.closed_loop import run_closed_loop, write_registrations
+            from geoloc.aerial import TileSource
+            from geoloc.model.registration import load_model
+
+            if tiles is None:
+                raise FileNotFoundError(f"{args.drive}: --registration loop needs aerial tiles (--tiles DIR)")
+            model, info = (None, {}) if args.method == "ncc" else load_model(args.model)
+            res = run_closed_loop(drive, model, TileSource(tiles), cfg, cfg.tracking,
+                                  second_pass=not args.no_second_pass, method=args.method,
+                                  progress=not args.no_progress)  # fmt: skip
+            inputs, runs = res.inputs, list(res.runs)
+            for name, loop in res.loops.items():
+                write_registrations(folder.staging / "registrations", name, loop.records)
+            if res.second_pass:
+                write_registrations(folder.staging / "registrations", "batch_2nd_pass", res.second_pass)
+            context.update({"model": args.model or "shipped", "method": args.method, "model_info": info})
+        else:
+            inputs, runs = run_configs(drive, cfg, not args.no_progress)
         print_tables(runs, inputs)
-        context = {"drive": drive.name, "command": command, "profile": cfg.profile}
         write_outputs(folder.staging, runs, inputs, json_name, context)
-        folder.commit({"drive": str(args.drive), "profile": cfg.profile})
+        folder.commit({"drive": str(args.drive), "profile": cfg.profile, "registration": mode})
     return 0
