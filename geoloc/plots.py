@@ -19,7 +19,7 @@ from geoloc.io.atomic import atomic_path
 from geoloc.metrics import TrajectoryMetrics
 from geoloc.types import PoseMeasurement, PoseSeries
 
-__all__ = ["plot_trajectories", "plot_errors", "plot_comparison"]
+__all__ = ["plot_trajectories", "plot_errors", "plot_comparison", "plot_on_aerial", "plot_registration"]
 
 _GT_STYLE = {"color": "black", "lw": 2.0, "alpha": 0.6, "label": "ground truth"}
 
@@ -141,6 +141,107 @@ def plot_comparison(
     ax.set_yscale("log")
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path, dpi)
+
+
+def plot_on_aerial(
+    image: np.ndarray,
+    extent_m: tuple[float, float, float, float],
+    ground_truth: PoseSeries | None,
+    estimates: Sequence[Trajectory],
+    path: str | os.PathLike,
+    title: str = "",
+    dpi: int = 150,
+) -> Path:
+    """Trajectories over an aerial image of the drive.
+
+    Args:
+        image: shape (H, W, 3) uint8, north up (an aerial crop taken at yaw pi/2).
+        extent_m: (west, east, south, north) of the image in the world frame, metres.
+        ground_truth, estimates, path, title, dpi: as :func:`plot_trajectories`.
+    """
+    fig = Figure(figsize=(8, 8))
+    ax = fig.add_subplot(1, 1, 1)
+    ax.imshow(image, extent=extent_m, origin="upper", interpolation="bilinear")
+    _draw_trajectories(ax, ground_truth, estimates)
+    ax.set_xlim(extent_m[0], extent_m[1])
+    ax.set_ylim(extent_m[2], extent_m[3])
+    if title:
+        ax.set_title(title)
+    return _save(fig, path, dpi)
+
+
+def _pca_rgb(features: np.ndarray, valid: np.ndarray, basis: np.ndarray | None = None):
+    """Features (c, H, W) to RGB (H, W, 3) in [0, 1] by their first three principal components (of ``basis``'
+    pixels when given, so two maps share one colouring); black where not valid. Returns (rgb, basis)."""
+    c, h, w = features.shape
+    x = features.reshape(c, -1).T
+    v = valid.reshape(-1)
+    if basis is None:
+        mean = x[v].mean(axis=0)
+        _, _, vt = np.linalg.svd(x[v] - mean, full_matrices=False)
+        proj = (x[v] - mean) @ vt[:3].T
+        lo, hi = np.percentile(proj, 2, axis=0), np.percentile(proj, 98, axis=0)
+        basis = (mean, vt[:3], lo, hi)
+    mean, comps, lo, hi = basis
+    rgb = np.clip(((x - mean) @ comps.T - lo) / np.maximum(hi - lo, 1e-9), 0, 1)
+    rgb[~v] = 0
+    return rgb.reshape(h, w, -1), basis
+
+
+def plot_registration(
+    aerial_rgb: np.ndarray,
+    aerial_features: np.ndarray,
+    aerial_valid: np.ndarray,
+    ground_grid: np.ndarray,
+    grid_valid: np.ndarray,
+    scores: np.ndarray,
+    valid: np.ndarray,
+    mpp: float,
+    path: str | os.PathLike,
+    title: str = "",
+    truth_offset_m: tuple[float, float] | None = None,
+    dpi: int = 130,
+) -> Path:
+    """One registration: the aerial crop (heading up), its features, the lifted ground features and the scores.
+
+    Args:
+        aerial_rgb: shape (A, A, 3) uint8; aerial_features: shape (c, A, A); aerial_valid: shape (A, A) bool.
+        ground_grid: shape (c, G, G), the lifted ground features at the prior's heading; grid_valid: (G, G).
+        scores: shape (R, 2D+1, 2D+1), S per hypothesis; valid: same shape.
+        mpp: metres per pixel.
+        path: output image.
+        title: figure title.
+        truth_offset_m: (forward, left) of the true pose from the crop centre, marked on the score map.
+        dpi: resolution.
+    """
+    fa_rgb, basis = _pca_rgb(aerial_features, aerial_valid)
+    fg_rgb, _ = _pca_rgb(ground_grid, grid_valid, basis)
+    best = np.where(valid, scores, -1.0).max(axis=0)
+    D = (scores.shape[1] - 1) // 2
+    A, G = aerial_rgb.shape[0] * mpp / 2, ground_grid.shape[1] * mpp / 2
+    fig = Figure(figsize=(16, 4.4))
+    axes = [fig.add_subplot(1, 4, i + 1) for i in range(4)]
+    axes[0].imshow(aerial_rgb, extent=(-A, A, -A, A))
+    axes[0].set_title("aerial crop (heading up)")
+    axes[1].imshow(fa_rgb, extent=(-A, A, -A, A))
+    axes[1].set_title("aerial features (PCA)")
+    axes[2].imshow(fg_rgb, extent=(-G, G, -G, G))
+    axes[2].set_title("lifted ground features (PCA)")
+    # the score map in metres: row i is forward (D - i) * mpp, column j is left (D - j) * mpp
+    im = axes[3].imshow(best, extent=(D * mpp, -D * mpp, -D * mpp, D * mpp), cmap="viridis")
+    axes[3].set_title("best score over rotations")
+    axes[3].set_xlabel("left [m]")
+    axes[3].set_ylabel("forward [m]")
+    if truth_offset_m is not None:
+        axes[3].plot(truth_offset_m[1], truth_offset_m[0], "r+", ms=14, mew=2, label="truth")
+        axes[3].legend(loc="lower right", fontsize=8)
+    fig.colorbar(im, ax=axes[3], fraction=0.046)
+    for ax in axes[:3]:
+        ax.set_xticks([])
+        ax.set_yticks([])
     if title:
         fig.suptitle(title)
     return _save(fig, path, dpi)

@@ -233,6 +233,27 @@ class FrameRegistrar:
         self.normal = Registrator(model, model_cfg, method=method, device=device)
         self.wide = Registrator(model, _wide_config(model_cfg, self.cfg.lost), method=method, device=device)
 
+    def prepare(self, frame: Frame, prior_xy_yaw: np.ndarray, wide: bool = False):
+        """Reads a frame and crops the aerial imagery at the prior: (ground input, crop), or why it cannot be
+        registered (a string: missing or unreadable sensor data, no aerial imagery around the prior)."""
+        from geoloc.model.lifting import prepare_ground
+
+        cfg = (self.wide if wide else self.normal).cfg
+        if frame.scan_path is None or not frame.image_paths:
+            return f"missing {', '.join(frame.missing) or 'sensor data'}"
+        try:
+            images = {name: frame.load_image(name) for name in frame.image_paths}
+            ground = prepare_ground(
+                images, frame.load_scan(), self.drive.rig, reach_m=cfg.reach_m, target_pixels=cfg.ground_pixels,
+                voxel_m=cfg.voxel_m, max_points=cfg.max_points, rng=np.random.default_rng(frame.index),
+            )  # fmt: skip
+            crop = self.tiles.crop_local(self.frame_local, *prior_xy_yaw, cfg.mpp, cfg.aerial_size_px)
+        except (OSError, ValueError) as e:
+            return str(e)
+        if crop.valid.mean() < cfg.alpha:
+            return f"aerial imagery covers {100 * crop.valid.mean():.0f} % of the crop"
+        return ground, crop
+
     def register(self, frame: Frame, prior_xy_yaw: np.ndarray, prior_cov: np.ndarray, wide: bool = False):
         """Registers one frame with the search centred on ``prior_xy_yaw`` (world) and calibrates it.
 
@@ -242,11 +263,8 @@ class FrameRegistrar:
         """
         import torch
 
-        from geoloc.model.lifting import prepare_ground
-
         t0 = time.perf_counter()
         reg = self.wide if wide else self.normal
-        cfg = reg.cfg
         prior = np.asarray(prior_xy_yaw, np.float64)
         prior_cov = np.asarray(prior_cov, np.float64)
 
@@ -254,21 +272,11 @@ class FrameRegistrar:
             return RegistrationRecord(frame.t_s, frame.index, wide, prior, prior_cov, "skipped", reason,
                                       elapsed_s=time.perf_counter() - t0)  # fmt: skip
 
-        if frame.scan_path is None or not frame.image_paths:
-            return skipped(f"missing {', '.join(frame.missing) or 'sensor data'}")
-        try:
-            images = {name: frame.load_image(name) for name in frame.image_paths}
-            ground = prepare_ground(
-                images, frame.load_scan(), self.drive.rig, reach_m=cfg.reach_m, target_pixels=cfg.ground_pixels,
-                voxel_m=cfg.voxel_m, max_points=cfg.max_points, rng=np.random.default_rng(frame.index),
-            )  # fmt: skip
-            crop = self.tiles.crop_local(self.frame_local, *prior, cfg.mpp, cfg.aerial_size_px)
-        except (OSError, ValueError) as e:
-            return skipped(str(e))
-        if crop.valid.mean() < cfg.alpha:
-            return skipped(f"aerial imagery covers {100 * crop.valid.mean():.0f} % of the crop")
+        prepared = self.prepare(frame, prior, wide)
+        if isinstance(prepared, str):
+            return skipped(prepared)
         with torch.inference_mode():
-            vol = reg.volume(ground, crop)
+            vol = reg.volume(*prepared)
         scores = vol.scores[0].double().cpu().numpy()
         valid = vol.valid[0].cpu().numpy()
         if not valid.any():

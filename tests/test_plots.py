@@ -36,3 +36,28 @@ def test_plots_write_images(tmp_path, runs):
     svg = plot_trajectories(None, trajs[1:], tmp_path / "t.svg")
     assert svg.read_text().lstrip().startswith("<?xml")
     assert sorted(f.name for f in tmp_path.iterdir()) == ["a", "cmp.png", "err.png", "t.svg"]
+
+
+def test_plot_on_aerial_and_registration(tmp_path, runs):
+    from geoloc.plots import _pca_rgb, plot_on_aerial, plot_registration
+
+    gt, _, trajs, _ = runs
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 255, (200, 200, 3), dtype=np.uint8)
+    p = plot_on_aerial(img, (-100.0, 100.0, -100.0, 100.0), gt, trajs, tmp_path / "aerial.png", "t")
+    assert _is_png(p)
+    fa = rng.normal(size=(8, 40, 40))
+    grid = rng.normal(size=(8, 20, 20))
+    valid = np.ones((40, 40), bool)
+    gvalid = rng.random((20, 20)) > 0.5
+    scores = rng.uniform(-1, 1, (5, 11, 11))
+    p = plot_registration(img[:40, :40], fa, valid, grid, gvalid, scores, scores > -0.9, 0.5, tmp_path / "r.png",
+                          truth_offset_m=(1.0, -0.5))  # fmt: skip
+    assert _is_png(p)
+    # one colouring for both maps: the same feature vector gets the same colour; invalid pixels are black
+    rgb_a, basis = _pca_rgb(fa, valid)
+    same = np.repeat(fa[:, :1, :1], 20, axis=1).repeat(20, axis=2)
+    rgb_g, _ = _pca_rgb(same, np.ones((20, 20), bool), basis)
+    np.testing.assert_allclose(rgb_g[5, 5], rgb_a[0, 0])
+    rgb_g, _ = _pca_rgb(grid, gvalid, basis)
+    assert (rgb_g[~gvalid] == 0).all()

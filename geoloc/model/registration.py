@@ -98,6 +98,17 @@ class RegistrationModel(nn.Module):
                 out[i] = feats[k]
         return out  # type: ignore[return-value]
 
+    @torch.no_grad()
+    def feature_views(self, aerial: torch.Tensor, ground: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """What one frame's matching sees, for pictures: the aerial features (c, A, A), the lifted ground grid at
+        the prior's heading (c, G, G) and its validity (G, G), for a single aerial crop (3, A, A) and ground dict."""
+        cfg = self.cfg
+        fa = F.normalize(self.aerial_net(aerial[None]), dim=1, eps=1e-6)[0]
+        maps = self.ground_feature_maps(ground["images"])
+        point_feats = lift_features(maps, ground["grid_uv"], ground["seen"])
+        grid, valid = splat_rotations(ground["xy"], point_feats, np.zeros(1), cfg.grid_size_px, cfg.mpp)
+        return fa, grid[0], valid[0]
+
     def forward(
         self,
         aerial: torch.Tensor,

@@ -1,0 +1,131 @@
+"""``geoloc demo``: geo-tracking a drive no model has seen, end to end, with the shipped model.
+
+A town is generated on the fly (seed 4001 by default: outside every training, validation and evaluation seed),
+two minutes of driving are simulated with only the frames that are registered rendered (one a second), and every
+estimator tracks it from its cameras, lidar and IMU (:func:`factors.closed_loop.run_closed_loop`). Written to the
+output folder: the drive (``drive/``, KITTI-360 layout and aerial tiles; kept, so a rerun skips the simulation),
+``comparison.json`` (the keys of ``geoloc compare``), every estimator's TUM file, the registrations of each loop
+(``registrations/``), and pictures: ``aerial.png`` (the trajectories over the orthophoto), ``errors.png`` (error
+over time), ``comparison.png``, ``trajectories.png`` and ``registration.png`` (one registration: aerial crop,
+features, lifted ground features, scores).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from factors.closed_loop import run_closed_loop, write_registrations
+from factors.runs import ESTIMATORS, format_table, load_run_configs, write_outputs
+from geoloc.tracking import FrameRegistrar
+
+__all__ = ["DEMO_SEED", "run_demo", "draw_registration"]
+
+log = logging.getLogger(__name__)
+
+#: The demo's town: no training (101-199), validation (201-299) or evaluation (3000 on) config uses it.
+DEMO_SEED = 4001
+
+
+def draw_registration(registrar, record, path: Path) -> Path:
+    """Pictures one registration of the loop (the frame of ``record`` at its prior): aerial crop, aerial
+    features, lifted ground features, best score over rotations, the truth marked."""
+    import torch
+
+    from geoloc.geometry import rot_z
+    from geoloc.model.registration import aerial_batch, ground_batch
+    from geoloc.plots import plot_registration
+
+    drive, reg = registrar.drive, registrar.normal
+    frame = next(f for f in drive.frames if f.index == record.frame)
+    prior = record.prior_xy_yaw
+    ground, crop = registrar.prepare(frame, prior)
+    vol = reg.volume(ground, crop)
+    aerial, _ = aerial_batch([crop])
+    with torch.inference_mode():
+        fa, grid, gvalid = reg.model.feature_views(aerial[0], ground_batch(ground))
+    gt = drive.ground_truth
+    j = int(np.argmin(np.abs(gt.t_s - frame.t_s)))
+    d = gt.xy_yaw[j, :2] - prior[:2]
+    fwd_left = rot_z(float(prior[2]))[:2, :2].T @ d
+    title = f"frame {frame.index}: prior {np.linalg.norm(d):.1f} m from the truth"
+    if record.calibrated is not None:
+        title += f", registration {np.linalg.norm(record.calibrated.xy_yaw[:2] - gt.xy_yaw[j, :2]):.2f} m"
+    return plot_registration(
+        crop.image, fa.numpy(), crop.valid, grid.numpy(), gvalid.numpy(), vol.scores[0].numpy(),
+        vol.valid[0].numpy(), reg.cfg.mpp, path, title=title, truth_offset_m=(float(fwd_left[0]), float(fwd_left[1])),
+    )  # fmt: skip
+
+
+def draw_on_aerial(drive, tiles, runs, path: Path, max_px: int = 1400) -> Path:
+    """The trajectories over a north-up orthophoto of the drive's area."""
+    from geoloc.geo import LocalFrame
+    from geoloc.plots import plot_on_aerial
+
+    xy = drive.ground_truth.xy_yaw[:, :2]
+    lo, hi = xy.min(axis=0) - 40.0, xy.max(axis=0) + 40.0
+    size_m = float(max(hi - lo))
+    mpp = max(0.25, size_m / max_px)
+    n = int(math.ceil(size_m / mpp))
+    cx, cy = (lo + hi) / 2
+    crop = tiles.crop_local(LocalFrame(drive.anchor), float(cx), float(cy), math.pi / 2, mpp, n)  # north up
+    half = n * mpp / 2
+    extent = (cx - half, cx + half, cy - half, cy + half)
+    shown = [r.trajectory for r in runs if r.label != "imu_only"]
+    return plot_on_aerial(crop.image, extent, drive.ground_truth, shown, path, title=drive.name)
+
+
+def run_demo(
+    out_dir: str | Path,
+    seed: int = DEMO_SEED,
+    style: str = "suburban",
+    duration_s: float = 120.0,
+    progress: bool = True,
+) -> dict:
+    """Simulates the demo drive (or finds it), tracks it with every estimator, writes the outputs (see the module
+    docstring); returns the comparison dict (with ``wall_s`` per stage)."""
+    from geoloc.aerial import TileSource
+    from geoloc.io.drive import open_drive
+    from geoloc.model.registration import load_model
+    from geoloc.sim.drive import load_simulation_config, simulate_drive
+
+    out = Path(out_dir)
+    t0 = time.perf_counter()
+    sim_cfg = load_simulation_config(
+        "sim/default.yaml",
+        [f"seed={seed}", f"style={style}", f"duration_s={duration_s}", "render_every=10", "preview=false"],
+    )
+    drive_dir = out / "drive"
+    if not (drive_dir / "town.json").is_file():
+        log.info("simulating a %s town (seed %d), %.0f s of driving, one rendered frame a second", style, seed,
+                 duration_s)  # fmt: skip
+        simulate_drive(drive_dir, sim_cfg, progress=progress)
+    t_sim = time.perf_counter() - t0
+    drive = open_drive(drive_dir)
+    tiles = TileSource(drive_dir / "aerial")
+    model, info = load_model()
+    cfg = load_run_configs(ESTIMATORS)
+    res = run_closed_loop(drive, model, tiles, cfg, cfg.tracking, progress=progress)
+    t_track = time.perf_counter() - t0 - t_sim
+    print(format_table(res.runs))
+    context = {"drive": drive.name, "command": "demo", "town": {"seed": seed, "style": style},
+               "duration_s": duration_s, "model_info": info, "registration": "loop"}  # fmt: skip
+    for name, loop in res.loops.items():
+        write_registrations(out / "registrations", name, loop.records)
+    write_registrations(out / "registrations", "batch_2nd_pass", res.second_pass)
+    result = write_outputs(out, res.runs, res.inputs, "comparison.json", context)
+    draw_on_aerial(drive, tiles, res.runs, out / "aerial.png")
+    loop = res.loops.get("isam2") or next(iter(res.loops.values()))
+    accepted = [r for r in loop.records if r.status == "accepted"]
+    if accepted:
+        registrar = FrameRegistrar(model, model.cfg, drive, tiles, cfg.tracking)
+        draw_registration(registrar, accepted[len(accepted) // 2], out / "registration.png")
+    result["wall_s"] = {"simulation": t_sim, "tracking": t_track, "total": time.perf_counter() - t0}
+    from geoloc.io.atomic import write_json_atomic
+
+    write_json_atomic(out / "comparison.json", result)
+    return result
