@@ -70,6 +70,13 @@ def add_common_arguments(parser) -> None:
     loop.add_argument(
         "--no-second-pass", action="store_true", help="batch: no re-registration around the smoothed trajectory"
     )
+    loop.add_argument(
+        "--registrations",
+        default=None,
+        metavar="CSV",
+        help="measurements of an earlier loop (OUT/registrations/measurements_<loop>.csv): the estimators run on "
+        "them instead of registering again (no networks)",
+    )
 
 
 def overrides_of(args) -> list[str]:
@@ -108,9 +115,18 @@ def run_command(args, cfg: RunConfigs, command: str, json_name: str) -> int:
         drive = open_drive(args.drive, args.sequence)
         tiles = _tiles_dir(args, drive)
         mode = args.registration
-        if mode == "auto":
+        if args.registrations is not None:
+            from dataclasses import replace
+
+            from geoloc.io.generic_csv import read_measurements_csv
+
+            drive = replace(drive, measurements=tuple(read_measurements_csv(args.registrations)))
+            mode = "cached"
+        elif mode == "auto":
             mode = "loop" if drive.frames and tiles is not None else "drive"
         context = {"drive": drive.name, "command": command, "profile": cfg.profile, "registration": mode}
+        if mode == "cached":
+            context["registrations"] = str(args.registrations)
         if mode == "loop":
             from factors.closed_loop import run_closed_loop, write_registrations
             from geoloc.aerial import TileSource

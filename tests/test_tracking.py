@@ -135,3 +135,15 @@ def test_closed_loop_every_estimator(sim_root, model, tmp_path):
     assert len(back) == len(res.loops["isam2"].measurements)
     lines = (tmp_path / "registrations_isam2.csv").read_text().splitlines()
     assert len(lines) == 1 + len(res.loops["isam2"].records) and lines[0].startswith("frame,t_s,status")
+    # a smoother rerun on the written registrations (no networks) gives the loop's batch again
+    import json
+
+    from runners.cli import main as cli_main
+
+    out = tmp_path / "smooth"
+    rc = cli_main(["smooth", str(sim_root), "--out", str(out), "--no-progress", "--registrations",
+                   str(tmp_path / "measurements_isam2.csv")])  # fmt: skip
+    assert rc == 0
+    again = json.loads((out / "comparison.json").read_text())
+    assert again["registration"] == "cached"
+    assert abs(again["estimators"]["batch"]["ape_mean_m"] - rows["batch"].metrics.ape_mean_m) < 0.01
