@@ -14,6 +14,12 @@ data:
     - {seed: 108, style: suburban}
     - {seed: 109, style: rural}
     - {seed: 110, style: urban}
+    - {seed: 111, style: rural}
+    - {seed: 112, style: suburban}
+    - {seed: 113, style: rural}
+    - {seed: 114, style: urban}
+    - {seed: 115, style: rural}
+    - {seed: 116, style: suburban}
   val:
     - {seed: 201, style: urban}
     - {seed: 202, style: suburban}
@@ -54,7 +60,7 @@ optim:
   ema_decay: 0.999
   warmup_steps: 100
 seed: 0
-steps: 4000
+steps: 6000
 batch_size: 1
 alpha: 0.3
 train_rotations: 11
@@ -62,4 +68,5 @@ cell_m: 75.0
 checkpoint_every: 100
 val:
   every_steps: 500
-  frames: 48
+  frames: 120
+  select: [recall_1m, recall_3m]   # model.pt: the EMA weights of the best validation (last_model.pt: the last)
