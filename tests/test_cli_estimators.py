@@ -126,6 +126,7 @@ def test_route_overrides():
         "metrics": [],
         "measurements": [],
         "validation": [],
+        "tracking": [],
         "isam2": ["isam2.lag_s=3"],
         "ekf": [],
     }
