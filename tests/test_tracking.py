@@ -144,6 +144,6 @@ def test_closed_loop_every_estimator(sim_root, model, tmp_path):
     rc = cli_main(["smooth", str(sim_root), "--out", str(out), "--no-progress", "--registrations",
                    str(tmp_path / "measurements_isam2.csv")])  # fmt: skip
     assert rc == 0
-    again = json.loads((out / "comparison.json").read_text())
+    again = json.loads((out / "metrics.json").read_text())
     assert again["registration"] == "cached"
     assert abs(again["estimators"]["batch"]["ape_mean_m"] - rows["batch"].metrics.ape_mean_m) < 0.01
