@@ -96,13 +96,6 @@ class CalibratedRegistration:
     reason: str = ""
 
 
-def _grid_floor(rotations_deg: np.ndarray, mpp: float) -> np.ndarray:
-    """Variances of a uniform draw within one hypothesis cell: what the grid cannot resolve, shape (3,)."""
-    rot = np.deg2rad(np.asarray(rotations_deg, np.float64))
-    rot_step = float(np.min(np.diff(rot))) if len(rot) > 1 else math.radians(1.0)
-    return np.array([mpp**2 / 12.0, mpp**2 / 12.0, rot_step**2 / 12.0])
-
-
 def _search_ceiling(rotations_deg: np.ndarray, search_px: int, mpp: float) -> np.ndarray:
     """Variances of a uniform draw over the whole search: what no registration can be less sure of, shape (3,)."""
     rot = np.deg2rad(np.asarray(rotations_deg, np.float64))
@@ -148,7 +141,7 @@ def calibrate_volume(
         ValueError: no valid hypothesis, or a prior covariance that is not positive definite.
     """
     # local import: the configs of this module load without torch (geoloc.model imports it)
-    from geoloc.model.matching import crop_to_world, hypothesis_poses
+    from geoloc.model.matching import crop_to_world, grid_resolution_var, hypothesis_poses
     from geoloc.model.registration import crop_cov_to_world, peak_pose_crop
 
     cfg = cfg or CalibrationConfig()
@@ -177,7 +170,7 @@ def calibrate_volume(
     p = np.exp(log_post[valid] - log_post[valid].max())
     p /= p.sum()
     d = hv - z_crop
-    floor = _grid_floor(rotations_deg, mpp)
+    floor = grid_resolution_var(rotations_deg, mpp)
     post_cov = np.einsum("ki,kj->ij", d * p[:, None], d) + np.diag(floor)  # no BLAS (idle threads would spin)
     post_cov = 0.5 * (post_cov + post_cov.T)
 

@@ -223,6 +223,14 @@ def _hypothesis_poses(rotations_deg: tuple[float, ...], search_px: int, mpp: flo
     return out
 
 
+def grid_resolution_var(rotations_deg: np.ndarray, mpp: float) -> np.ndarray:
+    """Variances of a uniform draw within one hypothesis cell (what the grid cannot resolve): (forward_m^2,
+    left_m^2, yaw_rad^2), shape (3,); the yaw spacing is the finest of the rotation set."""
+    rot = np.deg2rad(np.asarray(rotations_deg, np.float64))
+    rot_step = float(np.min(np.diff(rot))) if len(rot) > 1 else math.radians(1.0)
+    return np.array([mpp**2 / 12.0, mpp**2 / 12.0, rot_step**2 / 12.0])
+
+
 def crop_to_world(prior_xy_yaw: np.ndarray, pose_crop: np.ndarray) -> np.ndarray:
     """Poses of the crop frame (forward_m, left_m, yaw_rad), shape (..., 3), to the world frame (x_m, y_m, yaw_rad),
     for a crop taken at ``prior_xy_yaw`` = (x_m, y_m, yaw_rad) with the prior heading up.

@@ -24,7 +24,7 @@ from geoloc.geometry import rot_z
 from geoloc.model.config import ModelConfig
 from geoloc.model.grid import splat_rotations
 from geoloc.model.lifting import GroundInput, lift_features
-from geoloc.model.matching import ScoreVolume, correlate, crop_to_world, hypothesis_poses
+from geoloc.model.matching import ScoreVolume, correlate, crop_to_world, grid_resolution_var, hypothesis_poses
 from geoloc.model.networks import build_feature_net
 
 __all__ = [
@@ -236,9 +236,7 @@ def volume_cov_crop(
     w /= w.sum()
     d = poses - best
     cov = np.einsum("ki,kj->ij", d * w[:, None], d)  # no BLAS call: its idle threads would spin (lifting)
-    rot = np.deg2rad(np.asarray(rotations_deg, np.float64))
-    rot_step = float(np.min(np.diff(rot))) if len(rot) > 1 else math.radians(1.0)
-    cov += np.diag([mpp**2 / 12.0, mpp**2 / 12.0, rot_step**2 / 12.0])
+    cov += np.diag(grid_resolution_var(rotations_deg, mpp))
     return 0.5 * (cov + cov.T)
 
 
