@@ -3,11 +3,10 @@
 - ``imu_only``: the IMU alone (no registration);
 - ``ekf`` and ``isam2``: each runs its own closed loop (:func:`geoloc.tracking.track`): its prediction centres
   the search, its accepted registrations update it; iSAM2 gives two rows, online (causal) and smoothed;
-- ``batch``: batch smoothing of the full drive with the registrations the iSAM2 loop accepted (the EKF's when
-  iSAM2 did not run): the networks are not run again;
-- ``batch_2nd_pass``: every frame re-registered around the batch trajectory (its marginal covariance widened by
-  ``second_pass_prior_sigma``, so the window is the smoother's, not the first registration's), then smoothed
-  again.
+- ``batch``: batch smoothing of the full drive with the registrations of the loop that held best (fewest losses of
+  track, then most registrations accepted; iSAM2's on a tie): the networks are not run again;
+- ``batch_2nd_pass``: every frame re-registered around the batch trajectory (its marginal covariance plus the
+  loop's prior floor, ``TrackingConfig.prior_floor_sigma_m`` and ``_deg``, as the prior), then smoothed again.
 
 The registrations of each loop are kept in the result (and written by :func:`write_registrations`) so that
 smoothing again reuses them.
@@ -73,12 +72,13 @@ class ClosedLoopResult:
     second_pass: tuple[RegistrationRecord, ...] = ()
 
 
-def reregister(
-    frames: Sequence, trajectory, registrar: FrameRegistrar, floor_sigma_m: float, floor_sigma_deg: float
-) -> tuple[RegistrationRecord, ...]:
+def reregister(frames: Sequence, trajectory, registrar: FrameRegistrar) -> tuple[RegistrationRecord, ...]:
     """Registers every frame again with the search centred on ``trajectory`` (nearest epoch within 50 ms) and
-    its covariance plus the floor as the prior."""
-    floor = np.diag([floor_sigma_m**2, floor_sigma_m**2, math.radians(floor_sigma_deg) ** 2])
+    its covariance plus the loop's prior floor (``registrar.cfg``) as the prior; where the smoother has no
+    covariance, the floor but at least 1 m / 1 deg."""
+    c = registrar.cfg
+    floor = np.diag([c.prior_floor_sigma_m**2] * 2 + [math.radians(c.prior_floor_sigma_deg) ** 2])
+    unknown = np.maximum(floor, np.diag([1.0, 1.0, math.radians(1.0) ** 2]))
     xy_yaw = trajectory.xy_yaw
     out = []
     for f in frames:
@@ -86,9 +86,15 @@ def reregister(
         if abs(trajectory.t_s[k] - f.t_s) > 0.05:
             continue
         cov = np.asarray(trajectory.cov_xy_yaw[k], np.float64)
-        cov = floor if not np.isfinite(cov).all() else cov + floor
+        cov = unknown if not np.isfinite(cov).all() else cov + floor
         out.append(registrar.register(f, xy_yaw[k], cov))
     return tuple(out)
+
+
+def _steadiest_loop(loops: dict[str, TrackingResult]) -> str:
+    """The loop whose registrations batch smooths: fewest losses, then most accepted; iSAM2 first on a tie."""
+    order = sorted(loops, key=lambda n: (loops[n].counts()["losses"], -loops[n].counts()["accepted"], n != "isam2"))
+    return order[0]
 
 
 def run_closed_loop(
@@ -98,7 +104,6 @@ def run_closed_loop(
     cfg: RunConfigs,
     tracking: TrackingConfig,
     second_pass: bool = True,
-    second_pass_prior_sigma: tuple[float, float] = (1.0, 1.0),
     method: str = "learned",
     progress: bool = False,
 ) -> ClosedLoopResult:
@@ -112,7 +117,6 @@ def run_closed_loop(
         cfg: the estimators' configs, start, metrics, validation (:func:`factors.runs.load_run_configs`).
         tracking: the loop's config (registration rate, calibration, lost track).
         second_pass: re-register around the batch trajectory and smooth again.
-        second_pass_prior_sigma: (metres, degrees) added to the batch covariance as the second pass's prior.
         method: ``learned`` or ``ncc``.
         progress: progress bars.
     """
@@ -146,15 +150,16 @@ def run_closed_loop(
             est = build_estimator("isam2", load_estimator_config("isam2"), inputs.T_body_imu)
             loops["isam2"] = track(est, inputs.imu, frames, registrar, inputs.initial, inputs.t0_s,
                                    inputs.epochs_t_s, progress)  # fmt: skip
-        source = loops.get("isam2") or loops.get("ekf")
+        source_name = _steadiest_loop(loops)
+        source = loops[source_name]
         first = run_named("batch", replace(inputs, measurements=source.measurements), cfg.estimators["batch"],
                           cfg.metrics, progress)  # fmt: skip
         for r in first:
-            r.extra["registrations_from"] = "isam2" if "isam2" in loops else "ekf"
+            r.extra["registrations_from"] = source_name
         runs += first
         if second_pass:
             t0 = time.perf_counter()
-            second = reregister(frames, first[0].trajectory, registrar, *second_pass_prior_sigma)
+            second = reregister(frames, first[0].trajectory, registrar)
             meas = tuple(m for m in (r.measurement for r in second) if m is not None)
             again = run_named("batch", replace(inputs, measurements=meas), cfg.estimators["batch"], cfg.metrics,
                               progress)  # fmt: skip

@@ -10,7 +10,8 @@ measurement off it with the estimator's own prior:
   evaluated at the hypotheses; ``z`` = the maximum a posteriori hypothesis (refined below the hypothesis spacing);
 - ``cov(P) = sum_h P(h) (h - z)(h - z)^T`` (equation 10), and ``R = F^-1(cov(P))``: for Gaussians the posterior's
   information is the prior's plus the measurement's, so ``R^-1 = cov(P)^-1 - Sigma_prior^-1`` (kept positive
-  definite: no direction is given less variance than the hypothesis grid resolves, nor more than the search spans);
+  definite: no direction is given less variance than the hypothesis grid resolves; a direction with less
+  information than a uniform draw over the search is not measured: a huge variance there);
 - the rejection heuristic: the translational spread of ``P`` (its largest translational sigma), the score of the
   best hypothesis, and the Mahalanobis distance of ``z`` to the prior; a rejected registration is not used (the
   estimator goes on with the IMU).
@@ -104,13 +105,22 @@ def _search_ceiling(rotations_deg: np.ndarray, search_px: int, mpp: float) -> np
     return np.array([span_m**2 / 12.0, span_m**2 / 12.0, span_rad**2 / 12.0])
 
 
+#: information left in a direction the registration does not measure, relative to a uniform draw over the search
+UNMEASURED_INFORMATION = 1e-4
+
+
 def _clamp_information(info: np.ndarray, floor: np.ndarray, ceiling: np.ndarray) -> np.ndarray:
-    """A positive definite information matrix whose covariance is no smaller than ``floor`` and no larger than
-    ``ceiling`` (variances, shape (3,)) in any direction, measured in units of the floor's sigmas (metres and
-    radians mix in one matrix, so eigenvalues are clipped in coordinates scaled by ``sqrt(floor)``)."""
+    """A positive definite information matrix whose covariance is no smaller than ``floor`` (variances, shape (3,))
+    in any direction; a direction with less information than a uniform draw over the search (``ceiling``) is not
+    measured at all (its information becomes ``UNMEASURED_INFORMATION`` of the ceiling's): the posterior there is
+    the prior, and a measurement claiming "the prior, within the search" at every frame would confirm the prior's
+    drift (an along-road bias between uniform fields, say) instead of measuring it. Directions are measured in
+    units of the floor's sigmas (metres and radians mix in one matrix, so eigenvalues are clipped in coordinates
+    scaled by ``sqrt(floor)``)."""
     s = np.sqrt(floor)
     w, V = np.linalg.eigh(0.5 * (info + info.T) * np.outer(s, s))
-    w = np.clip(w, 1.0 / float(np.max(ceiling / floor)), 1.0)
+    w_ceiling = 1.0 / float(np.max(ceiling / floor))
+    w = np.where(w < w_ceiling, UNMEASURED_INFORMATION * w_ceiling, np.minimum(w, 1.0))
     return ((V * w) @ V.T) / np.outer(s, s)
 
 

@@ -87,13 +87,24 @@ class TrackingConfig:
 
     Attributes:
         register_every_n: register every n-th frame that has sensor data (the others are epochs without one).
+        prior_floor_sigma_m: added (as a variance, each axis) to the prediction's covariance before it becomes the
+            calibration's prior: consecutive registrations of one road share their errors, which no estimator
+            models, so its covariance is overconfident; a prior tighter than the truth would pull each
+            registration onto the prediction and confirm it (0: the prediction's covariance as it is, the paper).
+        prior_floor_sigma_deg: the same for the heading.
         calibration: score volume -> measurement.
         lost: losing and recovering track.
     """
 
-    RANGES: ClassVar[dict[str, str]] = {"register_every_n": ">=1"}
+    RANGES: ClassVar[dict[str, str]] = {
+        "register_every_n": ">=1",
+        "prior_floor_sigma_m": ">=0",
+        "prior_floor_sigma_deg": ">=0",
+    }
 
     register_every_n: int = 1
+    prior_floor_sigma_m: float = 1.0
+    prior_floor_sigma_deg: float = 1.0
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     lost: LostConfig = field(default_factory=LostConfig)
 
@@ -336,6 +347,8 @@ def track(
     epochs = epochs[epochs > t0_s]
     wide_sigma_m = lost_cfg.wide_search_radius_m / 3.0
     wide_sigma_rad = math.radians(lost_cfg.wide_max_rotation_deg) / 3.0
+    cfg = registrar.cfg
+    floor = np.diag([cfg.prior_floor_sigma_m**2] * 2 + [math.radians(cfg.prior_floor_sigma_deg) ** 2])
     estimator.initialize(t0_s, initial)
     j = int(np.searchsorted(imu.t_s, t0_s, side="left"))
     records: list[RegistrationRecord] = []
@@ -357,7 +370,7 @@ def track(
                 lost = True
                 events.append(TrackEvent(float(t), "lost", why))
                 log.info("%s: lost track at t=%.2f s (%s)", estimator.name, t, why)
-            prior_cov = np.array(pred.cov_xy_yaw, np.float64)
+            prior_cov = np.array(pred.cov_xy_yaw, np.float64) + floor
             if lost:  # the prediction is not to be trusted: widen the prior's window to the wide search
                 prior_cov = prior_cov + np.diag([wide_sigma_m**2, wide_sigma_m**2, wide_sigma_rad**2])
             rec = registrar.register(frame, pred.xy_yaw, prior_cov, wide=lost)

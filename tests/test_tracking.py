@@ -72,6 +72,12 @@ def test_pulls_in_a_start_3m_off_and_crops_at_the_prediction(sim_root, model):
     assert counts["accepted"] >= 0.7 * counts["registrations"] and counts["skipped"] == 0
     assert final_error_m(drive, res) < 1.0, [r.status for r in res.records]
     assert len(res.measurements) == counts["accepted"]
+    # the calibration's prior is the prediction's covariance plus the floor (the EKF alone gets well below it)
+    floor = load_tracking_config()
+    var = np.array([np.diag(r.prior_cov) for r in res.records])
+    assert (var[:, :2] >= floor.prior_floor_sigma_m**2).all()
+    assert (var[:, 2] >= math.radians(floor.prior_floor_sigma_deg) ** 2).all()
+    assert res.causal.cov_xy_yaw[-1][0, 0] < 0.5 * floor.prior_floor_sigma_m**2
 
 
 @pytest.mark.slow
@@ -115,8 +121,9 @@ def test_faults_are_recorded_and_tracking_goes_on(sim_root, model, tmp_path):
 
 @pytest.mark.slow
 def test_closed_loop_every_estimator(sim_root, model, tmp_path):
-    """factors.closed_loop on the drive: IMU-only, the EKF and iSAM2 loops, batch on iSAM2's registrations and the
-    second pass; every registered estimator within a metre, and the registrations written and read back."""
+    """factors.closed_loop on the drive: IMU-only, the EKF and iSAM2 loops, batch on the steadier loop's
+    registrations and the second pass; every registered estimator within a metre, and the registrations written and
+    read back."""
     from factors.closed_loop import CLOSED_LOOP_ROWS, run_closed_loop, write_registrations
     from factors.runs import ESTIMATORS, load_run_configs
     from geoloc.io.generic_csv import read_measurements_csv
@@ -129,6 +136,7 @@ def test_closed_loop_every_estimator(sim_root, model, tmp_path):
     for label in CLOSED_LOOP_ROWS[1:]:
         assert rows[label].metrics.ape_mean_m < 1.0, (label, rows[label].metrics.ape_mean_m)
     assert rows["ekf"].extra["registration"]["accepted"] >= 8
+    assert rows["batch"].extra["registrations_from"] in ("ekf", "isam2")
     assert rows["batch_2nd_pass"].extra["registration"]["registrations"] == len(res.second_pass) >= 10
     write_registrations(tmp_path, "isam2", res.loops["isam2"].records)
     back = read_measurements_csv(tmp_path / "measurements_isam2.csv")
@@ -147,3 +155,19 @@ def test_closed_loop_every_estimator(sim_root, model, tmp_path):
     again = json.loads((out / "metrics.json").read_text())
     assert again["registration"] == "cached"
     assert abs(again["estimators"]["batch"]["ape_mean_m"] - rows["batch"].metrics.ape_mean_m) < 0.01
+
+
+def test_batch_smooths_the_registrations_of_the_loop_that_held():
+    from factors.closed_loop import _steadiest_loop
+
+    class Loop:
+        def __init__(self, losses, accepted):
+            self._c = {"losses": losses, "accepted": accepted}
+
+        def counts(self):
+            return self._c
+
+    assert _steadiest_loop({"ekf": Loop(0, 170), "isam2": Loop(2, 178)}) == "ekf"
+    assert _steadiest_loop({"ekf": Loop(1, 170), "isam2": Loop(1, 160)}) == "ekf"
+    assert _steadiest_loop({"ekf": Loop(0, 170), "isam2": Loop(0, 170)}) == "isam2"
+    assert _steadiest_loop({"ekf": Loop(3, 10)}) == "ekf"
