@@ -2,9 +2,10 @@
 
 Six towns never used in training, validation or the registration benchmarks (seeds 6001-6006, two per style),
 3 minutes of driving each, one rendered and registered frame a second. Per drive and on average: APE mean, RMSE
-and max, mean yaw error, tracked (never off by more than the metrics' threshold for long), losses and recoveries
-of the loops, for IMU-only, the EKF (the paper's baseline), online and smoothed iSAM2, batch and batch after the
-second pass; the registration rate and the time per registered frame (does the loop keep up with real time?).
+and max, mean yaw error, tracked (never off by more than the metrics' threshold for long) or lost, and then
+recovered (back within the threshold to the end), for IMU-only, the EKF (the paper's baseline), online and
+smoothed iSAM2, batch and batch after the second pass; the losses and recoveries the loops counted themselves;
+the registration rate and the time per registered frame (does the loop keep up with real time?).
 
 Goals (issue 9): every drive tracked by every estimator but IMU-only; EKF mean APE <= 1.0 m; batch at least 25 %
 below the EKF and at most 0.6 m; online iSAM2 at most the EKF; IMU-only over 50 m (mean over drives). Exits 1
@@ -68,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         for r in res.runs:
             rows[r.label] = {k: (bool(v) if k == "tracked" else float(v)) for k, v in r.metrics.to_dict().items()
                              if k in KEYS}  # fmt: skip
+            rows[r.label]["recovered"] = r.metrics.recovered_at_s is not None
+            rows[r.label]["recovered_at_s"] = r.metrics.recovered_at_s
             rows[r.label]["runtime_s"] = r.runtime_s
         loops = {n: loop.counts() for n, loop in res.loops.items()}
         n_frames = len(res.loops["isam2"].records)
@@ -88,17 +91,25 @@ def main(argv: list[str] | None = None) -> int:
             for row in CLOSED_LOOP_ROWS}  # fmt: skip
     for row in CLOSED_LOOP_ROWS:
         mean[row]["tracked_drives"] = sum(d["rows"][row]["tracked"] for d in per_drive.values())
+        mean[row]["recovered_drives"] = sum(d["rows"][row]["recovered"] for d in per_drive.values())
     print(f"\n{len(per_drive)} held-out drives of {args.duration_s:.0f} s, registration every "
           f"{cfg.tracking.register_every_n} rendered frame (1 Hz)")  # fmt: skip
-    print(f"{'drive':16s} " + " ".join(f"{r:>15s}" for r in CLOSED_LOOP_ROWS) + "   (mean APE m; * = lost)")
+    print(f"{'drive':16s} " + " ".join(f"{r:>15s}" for r in CLOSED_LOOP_ROWS)
+          + "   (mean APE m; * = lost, r = lost and recovered)")  # fmt: skip
     for name, d in per_drive.items():
-        cells = [f"{d['rows'][r]['ape_mean_m']:14.2f}{' ' if d['rows'][r]['tracked'] else '*'}"
-                 for r in CLOSED_LOOP_ROWS]  # fmt: skip
+        marks = {r: " " if d["rows"][r]["tracked"] else "r" if d["rows"][r]["recovered"] else "*"
+                 for r in CLOSED_LOOP_ROWS}  # fmt: skip
+        cells = [f"{d['rows'][r]['ape_mean_m']:14.2f}{marks[r]}" for r in CLOSED_LOOP_ROWS]
         print(f"{name:16s} " + " ".join(cells))
     print(f"{'mean':16s} " + " ".join(f"{mean[r]['ape_mean_m']:14.2f} " for r in CLOSED_LOOP_ROWS))
     print(f"{'RMSE (mean)':16s} " + " ".join(f"{mean[r]['ape_rmse_m']:14.2f} " for r in CLOSED_LOOP_ROWS))
     print(f"{'max (mean)':16s} " + " ".join(f"{mean[r]['ape_max_m']:14.2f} " for r in CLOSED_LOOP_ROWS))
     print(f"{'yaw deg (mean)':16s} " + " ".join(f"{mean[r]['yaw_mean_deg']:14.2f} " for r in CLOSED_LOOP_ROWS))
+    for loop in ("ekf", "isam2"):
+        c = [d["loops"][loop] for d in per_drive.values()]
+        print(f"{loop} loop: {sum(x['losses'] for x in c)} losses, {sum(x['recoveries'] for x in c)} recoveries, "
+              f"{sum(x['wide'] for x in c)} wide searches, {sum(x['rejected'] for x in c)} of "
+              f"{sum(x['registrations'] for x in c)} registrations rejected")  # fmt: skip
     spf = float(np.mean([d["seconds_per_registered_frame"] for d in per_drive.values()]))
     print(f"time per registered frame: {spf:.2f} s (1 Hz registration keeps up with real time: {spf <= 1.0})")
 

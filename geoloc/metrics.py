@@ -13,7 +13,8 @@ in the ground truth's body axes (x forward, y left); yaw error is ``wrap(yaw_est
 Tracked: an estimate is *lost* when its position error stays above ``lost_threshold_m`` for longer than
 ``lost_duration_s`` (measured from the first to the last epoch of a run of consecutive epochs above the
 threshold); ``tracked`` is True when it is never lost. ``lost_at_s`` is the time at which the first such run
-began.
+began; ``recovered_at_s``, for an estimate that was lost, the first epoch from which its error stays within the
+threshold to the end (None when it was never lost or is still off at the end).
 """
 
 from __future__ import annotations
@@ -90,6 +91,7 @@ class TrajectoryMetrics:
     recall_5m: float
     tracked: bool
     lost_at_s: float | None
+    recovered_at_s: float | None
     t_s: np.ndarray = field(repr=False)
     ape_m: np.ndarray = field(repr=False)
     yaw_error_deg: np.ndarray = field(repr=False)
@@ -106,6 +108,7 @@ class TrajectoryMetrics:
             n_unmatched=self.n_unmatched,
             yaw_rmse_deg=self.yaw_rmse_deg,
             lost_at_s=self.lost_at_s,
+            recovered_at_s=self.recovered_at_s,
         )
         for k, v in d.items():
             if isinstance(v, np.floating):
@@ -168,6 +171,14 @@ def _lost_at(t: np.ndarray, off: np.ndarray, duration_s: float) -> float | None:
     return None
 
 
+def _recovered_at(t: np.ndarray, off: np.ndarray, lost_at_s: float | None) -> float | None:
+    """The first epoch after the last off one, when the estimate was lost and that epoch exists."""
+    if lost_at_s is None:
+        return None
+    last_off = int(np.flatnonzero(off)[-1])
+    return float(t[last_off + 1]) if last_off + 1 < len(t) else None
+
+
 def evaluate_trajectory(
     estimate: Trajectory,
     ground_truth: PoseSeries,
@@ -213,7 +224,8 @@ def evaluate_trajectory(
     lon = e[:, 0] * c + e[:, 1] * s
     lat = -e[:, 0] * s + e[:, 1] * c
     yaw_err = np.degrees(wrap_angle_rad(est[:, 2] - gt[:, 2]))
-    lost_at = _lost_at(t, ape > cfg.lost_threshold_m, cfg.lost_duration_s)
+    off = ape > cfg.lost_threshold_m
+    lost_at = _lost_at(t, off, cfg.lost_duration_s)
 
     def rms(x: np.ndarray) -> float:
         return float(np.sqrt(np.mean(x**2)))
@@ -235,6 +247,7 @@ def evaluate_trajectory(
         recall_5m=float(np.mean(ape <= 5.0)),
         tracked=lost_at is None,
         lost_at_s=lost_at,
+        recovered_at_s=_recovered_at(t, off, lost_at),
         t_s=t,
         ape_m=ape,
         yaw_error_deg=yaw_err,

@@ -68,10 +68,14 @@ def test_tracked_flag_uses_threshold_and_duration():
     off = (gt.t_s >= 10.0) & (gt.t_s <= 14.0)  # 4 s off by 8 m: shorter than 5 s
     xy_yaw[off, 1] += 8.0
     r = evaluate_trajectory(_traj(gt.t_s, xy_yaw), gt)
-    assert r.tracked
+    assert r.tracked and r.recovered_at_s is None
     xy_yaw[(gt.t_s >= 20.0) & (gt.t_s <= 26.0), 1] += 8.0  # 6 s off
     r = evaluate_trajectory(_traj(gt.t_s, xy_yaw), gt)
     assert not r.tracked and r.lost_at_s == pytest.approx(20.0)
+    assert r.recovered_at_s == pytest.approx(26.1)  # back within the threshold from the next epoch to the end
+    assert r.to_dict()["recovered_at_s"] == pytest.approx(26.1)
+    xy_yaw[gt.t_s >= 39.5, 1] += 8.0  # off again at the very end: not recovered
+    assert evaluate_trajectory(_traj(gt.t_s, xy_yaw), gt).recovered_at_s is None
     r = evaluate_trajectory(_traj(gt.t_s, xy_yaw), gt, MetricsConfig(lost_threshold_m=10.0))
     assert r.tracked
 
