@@ -76,8 +76,7 @@ def reregister(frames: Sequence, trajectory, registrar: FrameRegistrar) -> tuple
     """Registers every frame again with the search centred on ``trajectory`` (nearest epoch within 50 ms) and
     its covariance plus the loop's prior floor (``registrar.cfg``) as the prior; where the smoother has no
     covariance, the floor but at least 1 m / 1 deg."""
-    c = registrar.cfg
-    floor = np.diag([c.prior_floor_sigma_m**2] * 2 + [math.radians(c.prior_floor_sigma_deg) ** 2])
+    floor = registrar.cfg.prior_floor_cov()
     unknown = np.maximum(floor, np.diag([1.0, 1.0, math.radians(1.0) ** 2]))
     xy_yaw = trajectory.xy_yaw
     out = []
@@ -93,8 +92,8 @@ def reregister(frames: Sequence, trajectory, registrar: FrameRegistrar) -> tuple
 
 def _steadiest_loop(loops: dict[str, TrackingResult]) -> str:
     """The loop whose registrations batch smooths: fewest losses, then most accepted; iSAM2 first on a tie."""
-    order = sorted(loops, key=lambda n: (loops[n].counts()["losses"], -loops[n].counts()["accepted"], n != "isam2"))
-    return order[0]
+    counts = {n: loop.counts() for n, loop in loops.items()}
+    return min(counts, key=lambda n: (counts[n]["losses"], -counts[n]["accepted"], n != "isam2"))
 
 
 def run_closed_loop(

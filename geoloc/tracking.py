@@ -108,6 +108,10 @@ class TrackingConfig:
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     lost: LostConfig = field(default_factory=LostConfig)
 
+    def prior_floor_cov(self) -> np.ndarray:
+        """The floor as an (x_m, y_m, yaw_rad) covariance, shape (3, 3)."""
+        return np.diag([self.prior_floor_sigma_m**2] * 2 + [math.radians(self.prior_floor_sigma_deg) ** 2])
+
 
 def load_tracking_config(path: str | None = "tracking.yaml", overrides: Sequence[str] = ()) -> TrackingConfig:
     """``configs/tracking.yaml`` over ``configs/calibration.yaml`` (its ``calibration`` section), then overrides."""
@@ -347,8 +351,7 @@ def track(
     epochs = epochs[epochs > t0_s]
     wide_sigma_m = lost_cfg.wide_search_radius_m / 3.0
     wide_sigma_rad = math.radians(lost_cfg.wide_max_rotation_deg) / 3.0
-    cfg = registrar.cfg
-    floor = np.diag([cfg.prior_floor_sigma_m**2] * 2 + [math.radians(cfg.prior_floor_sigma_deg) ** 2])
+    floor = registrar.cfg.prior_floor_cov()
     estimator.initialize(t0_s, initial)
     j = int(np.searchsorted(imu.t_s, t0_s, side="left"))
     records: list[RegistrationRecord] = []
