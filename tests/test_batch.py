@@ -86,7 +86,7 @@ def test_nonholonomic_constraint_reduces_the_lateral_error(form, passes):
 def test_relinearize_pass_reanchors_the_measurements_unmeasured_height():
     """The measurement factors take z, roll and pitch from the initial guess, whose IMU-integrated height drifts
     by metres over minutes; through a pitched pose that leaks into x and y. One pass rebuilt around the solution
-    removes it (measured, seed 11, 300 s, the shipped graph: 0.164 m mean APE without it, 0.060 m with it)."""
+    removes it (measured, seed 11, 300 s, the shipped graph: 0.160 m mean APE without it, 0.059 m with it)."""
     case = sim_case(duration_s=300.0, seed=11)
     ape = {}
     for passes in (0, 1):

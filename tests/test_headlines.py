@@ -71,7 +71,8 @@ def _sim_registration_drive(outlier_fraction: float) -> Drive:
 @pytest.mark.parametrize(("robust", "low", "high"), [("cauchy", 0.0, 0.1), ("none", 0.3, math.inf)])
 def test_simulated_registrations_with_outliers(robust, low, high):
     """bench_sim_registration.py on a 60 s drive with 20 % outliers: the shipped kernel keeps batch at the clean
-    drive's error, without it the outliers pull it off (measured: mean APE 0.050 m with the kernel, 0.78 m without)."""
+    drive's error, without it the outliers pull it off (measured: mean APE 0.080 m with the kernel, 0.93 m without;
+    over seeds 11-81: 0.045-0.079 and 0.84-1.67 m)."""
     cfg = load_run_configs(("batch",), [f"batch.graph.measurement.robust={robust}"])
     _, runs = run_configs(_sim_registration_drive(0.2), cfg, progress=False)
     assert low <= runs[0].metrics.ape_mean_m < high

@@ -84,7 +84,7 @@ def test_isam2_tracks_a_simulated_drive_and_smoothing_helps():
     assert m_final.yaw_mean_deg < 0.3
     assert not est.fallbacks
     # covariances: symmetric positive definite, neither too small nor too large (two-sided, as tests/test_batch.py):
-    # normalised estimation error squared near 1 per dimension (measured 0.67 for x, y and 0.67 for yaw; a
+    # normalised estimation error squared near 1 per dimension (measured 0.99 for x, y and 0.63 for yaw; a
     # covariance 4x too large gives 0.17, 4x too small 2.7), and the errors mostly inside 3 sigma
     assert np.all(np.linalg.eigvalsh(causal.cov_xy_yaw) > 0)
     truth = case.ground_truth.xy_yaw[np.searchsorted(case.ground_truth.t_s, causal.t_s)]

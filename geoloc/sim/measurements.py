@@ -6,12 +6,23 @@ import math
 
 import numpy as np
 
-from geoloc.geometry import rot_z, wrap_angle_rad
+from geoloc.geometry import wrap_angle_rad
 from geoloc.metrics import interpolate_poses
 from geoloc.sim.motion import VehicleMotion
 from geoloc.types import PoseMeasurement, PoseSeries
 
 __all__ = ["simulate_pose_measurements", "measurement_cov"]
+
+
+def _along_across_factor(sigma_xy_m: float, yaw_rad: float, along_factor: float) -> np.ndarray:
+    """``A`` with ``A @ A.T`` the position covariance of :func:`measurement_cov`: ``R(yaw) diag(along, across)``.
+
+    Written out element by element with the platform's libm (no BLAS, no SIMD transcendental), so that the same
+    seed gives the same bits on every x86-64 CPU (docs/CONVENTIONS.md, "Reproducible across machines").
+    """
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    a, b = along_factor * sigma_xy_m, sigma_xy_m
+    return np.array([[c * a, -s * b], [s * a, c * b]])
 
 
 def measurement_cov(sigma_xy_m: float, sigma_yaw_rad: float | None, yaw_rad: float, along_factor: float) -> np.ndarray:
@@ -20,8 +31,9 @@ def measurement_cov(sigma_xy_m: float, sigma_yaw_rad: float | None, yaw_rad: flo
     Returns:
         shape (3, 3), or (2, 2) when ``sigma_yaw_rad`` is None.
     """
-    R = rot_z(yaw_rad)[:2, :2]
-    cov_xy = R @ np.diag([(along_factor * sigma_xy_m) ** 2, sigma_xy_m**2]) @ R.T
+    A = _along_across_factor(sigma_xy_m, yaw_rad, along_factor)
+    off = A[0, 0] * A[1, 0] + A[0, 1] * A[1, 1]
+    cov_xy = np.array([[A[0, 0] ** 2 + A[0, 1] ** 2, off], [off, A[1, 0] ** 2 + A[1, 1] ** 2]])  # A A^T, no BLAS
     if sigma_yaw_rad is None:
         return cov_xy
     cov = np.zeros((3, 3))
@@ -90,7 +102,13 @@ def simulate_pose_measurements(
     for k in range(len(t)):
         x, y, yaw = xy_yaw[k]
         cov = measurement_cov(sigma_xy_m, None if position_only else sigma_yaw_rad, yaw, along_track_factor)
-        e = rng.multivariate_normal(np.zeros(len(cov)), cov)
+        # e = A n with A A^T = cov, written out: rng.multivariate_normal factors cov by an SVD whose basis, for
+        # the near-isotropic covariances here, depends on the LAPACK/BLAS kernel, i.e. on the CPU.
+        n_k = rng.standard_normal(len(cov))
+        A = _along_across_factor(sigma_xy_m, float(yaw), along_track_factor)
+        e = np.array([A[0, 0] * n_k[0] + A[0, 1] * n_k[1], A[1, 0] * n_k[0] + A[1, 1] * n_k[1]])
+        if not position_only:
+            e = np.append(e, sigma_yaw_rad * n_k[2])
         z = np.array([x, y, yaw])[: len(cov)] + e
         if is_outlier[k]:
             r = rng.uniform(*outlier_range_m)

@@ -335,6 +335,19 @@ def _hann_kernel(half_width_samples: float) -> np.ndarray:
     return k / k.sum()
 
 
+def _convolve_valid(x: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """``np.convolve(x, k, mode="valid")`` along axis 0, summed tap by tap in a fixed order.
+
+    np.convolve sums through BLAS's ``ddot``, whose summation order depends on the CPU's kernel; this gives the
+    same bits on every CPU (docs/CONVENTIONS.md, "Reproducible across machines").
+    """
+    n = len(x) - len(k) + 1
+    out = np.zeros((n,) + x.shape[1:])
+    for j, kj in enumerate(k[::-1]):
+        out += kj * x[j : j + n]
+    return out
+
+
 def _smooth_odd(x: np.ndarray, sigma_samples: float) -> np.ndarray:
     """Gaussian smoothing along axis 0 with point reflection at the ends (keeps end points and end slopes)."""
     k = _gaussian_kernel(sigma_samples)
@@ -347,7 +360,7 @@ def _smooth_odd(x: np.ndarray, sigma_samples: float) -> np.ndarray:
     pre = 2 * x[0] - x[r:0:-1]
     post = 2 * x[-1] - x[-2 : -r - 2 : -1]
     xp = np.concatenate([pre, x, post])
-    return np.stack([np.convolve(xp[:, j], k, mode="valid") for j in range(x.shape[1])], axis=1)
+    return _convolve_valid(xp, k)
 
 
 def _resample_polyline(path_xy_m: np.ndarray, ds_m: float) -> tuple[np.ndarray, float]:
@@ -419,7 +432,7 @@ def _speed_profile(
     # a raised-cosine window keeps the distance travelled by every time (no drift between schedule and
     # position) and, having compact support, keeps standstills exactly still
     k = _hann_kernel(w / dt_s)
-    vt = np.convolve(np.pad(vt, len(k) // 2, mode="constant"), k, mode="valid")
+    vt = _convolve_valid(np.pad(vt, len(k) // 2, mode="constant"), k)
     return np.maximum(vt, 0.0)
 
 
