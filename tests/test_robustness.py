@@ -111,17 +111,26 @@ def test_batch_rejects_an_unknown_initialization():
 
 
 def test_outliers_with_wrong_yaw_do_not_poison_the_smoothers():
+    """20 % outliers 5-50 m and 5-30 deg off, with the nominal covariance. Bounds from the spread over seeds 1-12
+    (benchmarks/bench_reproducibility.py; seed 7 is this test's): with outliers over clean at most 1.37 (batch,
+    seed 7) for every row, online iSAM2 over the EKF 0.82-1.06, batch over online iSAM2 0.36-0.67. Online iSAM2 is
+    not held to "at most the EKF" on one drive: that ratio spans 1 across seeds (the benchmark's mean over seeds
+    carries the ordering). Negative control: iSAM2 without its gate and robust kernel (2.27 m) breaks both of
+    its bounds (0.165 and 0.174 m) by more than 3x."""
     ref, runs = _run("clean"), _run("outliers")
     for label in ("batch", "isam2_smoothed", "isam2_online", "ekf"):
         assert runs[label].metrics.ape_mean_m <= 1.5 * ref[label].metrics.ape_mean_m, label
-    assert runs["isam2_online"].metrics.ape_mean_m <= runs["ekf"].metrics.ape_mean_m
-    assert runs["batch"].metrics.ape_mean_m < runs["isam2_online"].metrics.ape_mean_m
+    assert runs["isam2_online"].metrics.ape_mean_m <= 1.25 * runs["ekf"].metrics.ape_mean_m
+    assert runs["batch"].metrics.ape_mean_m <= 0.8 * runs["isam2_online"].metrics.ape_mean_m
     n_out = sum(m.source == "sim_outlier" for m in _variant("outliers")[0])
     # every estimator says what it left out or down-weighted: about the outliers, not much more
     assert n_out * 0.9 <= runs["ekf"].extra["stats"]["rejected"] <= n_out * 1.1
     assert n_out * 0.9 <= runs["isam2_online"].extra["rejected"] <= n_out * 1.1
     assert n_out * 0.9 <= runs["batch"].extra["downweighted"] <= n_out * 1.3
     assert ref["isam2_online"].extra["rejected"] <= 0.01 * len(_variant("clean")[0])
+    plain = _run("outliers", ("isam2",), ("isam2.isam2.gate=false", "isam2.graph.measurement.robust=none"))
+    assert plain["isam2_online"].metrics.ape_mean_m > 3 * 1.5 * ref["isam2_online"].metrics.ape_mean_m
+    assert plain["isam2_online"].metrics.ape_mean_m > 3 * 1.25 * runs["ekf"].metrics.ape_mean_m
 
 
 _FROM_MEASUREMENTS = ("batch.batch.initialization=measurements",)
@@ -130,8 +139,8 @@ _FROZEN = ("batch.graph.constraints.nonholonomic_form=velocity",)
 
 def test_what_outliers_poison_in_a_start_from_the_measurements():
     """Started on the measurements (outliers 5-30 deg off in yaw among them), the velocity form of the
-    non-holonomic constraint, frozen at those yaws, ends far off (measured: 138 m against 0.085 m from the gated
-    EKF); the chord form freezes nothing and ends where the gated start does (0.086 m). The gated EKF stays the
+    non-holonomic constraint, frozen at those yaws, ends far off (measured: 123 m against 0.078 m from the gated
+    EKF); the chord form freezes nothing and ends where the gated start does (0.079 m both). The gated EKF stays the
     default start: it keeps the outliers out of the start values whatever the graph."""
     gated = _run("outliers")["batch"].metrics.ape_mean_m
     snapped = _run("outliers", ("batch",), _FROM_MEASUREMENTS)["batch"].metrics.ape_mean_m
@@ -142,11 +151,13 @@ def test_what_outliers_poison_in_a_start_from_the_measurements():
 
 
 def test_gnc_from_the_poisoned_start():
-    """Graduated non-convexity from the same poisoned start (velocity form, started on the measurements) gets most
-    of the way (measured 0.201 m; not all: the option stays off by default; docs/estimators.md)."""
+    """Graduated non-convexity from the same poisoned start (velocity form, started on the measurements, 123 m off)
+    gets most of the way: measured 0.177 m, 3.1x the clean drive's batch (1.8-3.7x over seeds 1-12; not all the
+    way: the option stays off by default; docs/estimators.md); it down-weights 132 measurements for 117 outliers
+    (1.09-1.20x over the seeds)."""
     snapped = _run("outliers", ("batch",), _FROZEN + _FROM_MEASUREMENTS)["batch"].metrics.ape_mean_m
     gnc = _run("outliers", ("batch",), _FROZEN + _FROM_MEASUREMENTS + ("batch.batch.optimizer=gnc",))
-    assert gnc["batch"].metrics.ape_mean_m < min(snapped / 3, 3 * _run("clean")["batch"].metrics.ape_mean_m)
+    assert gnc["batch"].metrics.ape_mean_m < min(snapped / 100, 5 * _run("clean")["batch"].metrics.ape_mean_m)
     assert gnc["batch"].extra["downweighted"] >= 0.9 * sum(m.source == "sim_outlier" for m in _variant("outliers")[0])
 
 
@@ -197,13 +208,16 @@ def test_ekf_braking_to_a_stop_in_an_outage_does_not_reverse():
     assert err[False] < 0.5 * err[True]
 
 
-def test_conservative_imu_white_noise_holds_an_imu_5x_noisier_than_its_datasheet():
-    """The graph's white noise is 3x the datasheet's. A 60 s drive whose IMU is 5x the datasheet in white noise
-    and bias walks (measured: EKF 0.138 m; shipped figures online iSAM2 0.143, smoothed 0.083, batch 0.076 m;
-    with the datasheet's figures 0.187, 0.110 and 0.105 m)."""
+NOISY_SEEDS = (7, 1, 2)
+
+
+@cache
+def _noisy_imu_runs(seed: int) -> dict[str, dict[str, float]]:
+    """A 60 s drive whose IMU is 5x the datasheet in white noise and bias walks: mean APE of every row with the
+    shipped configs (``shipped``) and of the graph's rows with the datasheet's white noise (``datasheet``)."""
     from dataclasses import replace
 
-    motion = random_drive_motion(seed=SEED, duration_s=DURATION_S)
+    motion = random_drive_motion(seed=seed, duration_s=DURATION_S)
     b = ImuNoiseConfig()
     noise = replace(
         b,
@@ -212,23 +226,44 @@ def test_conservative_imu_white_noise_holds_an_imu_5x_noisier_than_its_datasheet
         accel_bias_rw_mps2_rts=5 * b.accel_bias_rw_mps2_rts,
         gyro_bias_rw_radps_rts=5 * b.gyro_bias_rw_radps_rts,
     )
-    imu = simulate_imu(motion, None, noise, np.random.default_rng(SEED + 1))
-    _, clean, gt = _base()
-    drive = Drive(name="noisy_imu", imu=imu, ground_truth=gt, measurements=clean)
+    imu = simulate_imu(motion, None, noise, np.random.default_rng(seed + 1))
+    clean = simulate_pose_measurements(motion, 10.0, 0.5, math.radians(0.5), np.random.default_rng(seed + 2))
+    t_gt = np.concatenate([[motion.t_s[0]], [m.t_s for m in clean]])
+    poses = motion.at(t_gt).poses()
+    drive = Drive(name="noisy_imu", imu=imu, ground_truth=PoseSeries(poses.t_s, poses.T_world_body), measurements=clean)
     datasheet = [
-        f"{e}.graph.imu.{k}={v}"
+        f"{e}.graph.imu.{k}={getattr(b, k)}"
         for e in ("isam2", "batch")
-        for k, v in (
-            ("accel_noise_density_mps2_rthz", b.accel_noise_density_mps2_rthz),
-            ("gyro_noise_density_radps_rthz", b.gyro_noise_density_radps_rthz),
-        )
+        for k in ("accel_noise_density_mps2_rthz", "gyro_noise_density_radps_rthz")
     ]
     ape = {}
-    for name, overrides in (("shipped", []), ("datasheet", datasheet)):
-        _, runs = run_configs(drive, load_run_configs(("ekf", "isam2", "batch"), overrides), progress=False)
+    for name, names, overrides in (
+        ("shipped", ("ekf", "isam2", "batch"), []),
+        ("datasheet", ("isam2", "batch"), datasheet),
+    ):
+        _, runs = run_configs(drive, load_run_configs(names, overrides), progress=False)
         ape[name] = {r.label: r.metrics.ape_mean_m for r in runs}
-    shipped = ape["shipped"]
-    assert shipped["batch"] < shipped["ekf"] and shipped["isam2_smoothed"] < shipped["ekf"]
-    assert shipped["isam2_online"] <= 1.1 * shipped["ekf"]
+    return ape
+
+
+def test_conservative_imu_white_noise_holds_an_imu_5x_noisier_than_its_datasheet():
+    """The graph's white noise is 3x the datasheet's. On drives whose IMU is 5x the datasheet in white noise and
+    bias walks the shipped graph beats the datasheet's white noise, and the smoothers beat the EKF.
+
+    One drive is too close to call: over seeds 1-12 shipped / datasheet spans 0.69-1.06 for online iSAM2 (0.64-0.99
+    smoothed, 0.42-0.90 batch) and online iSAM2 / EKF 0.86-1.15. So these two are asserted on the APEs summed over
+    three drives: measured on seeds 7, 1, 2 shipped / datasheet 0.77 online, 0.77 smoothed, 0.67 batch (at most 0.94,
+    0.93, 0.82 for any three of seeds 1-12), online iSAM2 / EKF 1.01 (at most 1.12). Per drive, batch and smoothed
+    iSAM2 over the EKF: 0.45-0.72. Negative control: with the datasheet's white noise the ratio is 1.
+    """
+    runs = [_noisy_imu_runs(s) for s in NOISY_SEEDS]
+
+    def total(name: str, row: str) -> float:
+        return sum(r[name][row] for r in runs)
+
+    for r in runs:
+        assert r["shipped"]["batch"] < 0.8 * r["shipped"]["ekf"]
+        assert r["shipped"]["isam2_smoothed"] < 0.8 * r["shipped"]["ekf"]
+    assert total("shipped", "isam2_online") <= 1.15 * total("shipped", "ekf")
     for row in ("isam2_online", "isam2_smoothed", "batch"):
-        assert shipped[row] < 0.85 * ape["datasheet"][row], row
+        assert total("shipped", row) < 0.95 * total("datasheet", row), row
