@@ -62,6 +62,8 @@ RECOVERY_S = 10.0
 #: rows that estimate an epoch from later measurements too, and how far ahead they see (iSAM2's default lag; batch
 #: sees the whole drive, but a fault's pull on its estimates fades within seconds, as it does for the lag)
 LOOKAHEAD_S = {"isam2_smoothed": 5.0, "batch": 5.0}
+#: (a, b): estimator a below estimator b, the headline orderings
+ORDERINGS = (("isam2_online", "ekf"), ("isam2_smoothed", "ekf"), ("batch", "ekf"), ("batch", "isam2_online"))
 OUTAGE_PROBABILITY = 0.9999  # the ellipse an outage's error must stay in ...
 MAX_OUTSIDE = 0.01  # ... at all but this share of the outage's epochs (worst seed)
 
@@ -212,6 +214,7 @@ def main(argv: list[str] | None = None) -> int:
             }
 
     checks: dict[str, bool] = {}
+    orderings: dict[str, dict] = {}
     for col in columns:
         clean_batch = cells[col]["clean"]["batch"]["ape_mean_m"]
         for row in rows:
@@ -226,10 +229,15 @@ def main(argv: list[str] | None = None) -> int:
                 checks[p + f"outage error inside own ellipse at {1 - MAX_OUTSIDE:.0%}"] = all(
                     c[k]["outage_outside_ellipse"] <= MAX_OUTSIDE for k in LABELS
                 )
-            checks[p + "isam2_online <= ekf"] = ape["isam2_online"] <= ape["ekf"]
-            checks[p + "isam2_smoothed < ekf"] = ape["isam2_smoothed"] < ape["ekf"]
-            checks[p + "batch < ekf"] = ape["batch"] < ape["ekf"]
-            checks[p + "batch < isam2_online"] = ape["batch"] < ape["isam2_online"]
+            for a, b in ORDERINGS:  # on the mean over the seeds; the per-seed ratios say how close it is
+                name = p + f"{a} {'<=' if a == 'isam2_online' else '<'} {b}"
+                checks[name] = ape[a] <= ape[b] if a == "isam2_online" else ape[a] < ape[b]
+                per_seed = np.array(c[a]["per_seed_ape_mean_m"]) / np.array(c[b]["per_seed_ape_mean_m"])
+                orderings[name] = {
+                    "ratio_of_means": ape[a] / ape[b],
+                    "per_seed_ratio": per_seed.tolist(),
+                    "within_seed_spread": bool(per_seed.min() <= 1.0 <= per_seed.max()),
+                }
             if row in ("bursts", "outage"):
                 worst = max(c[k]["worst_recovery_s"] for k in LABELS)
                 checks[p + f"recovery <= {RECOVERY_S:g} s"] = worst <= RECOVERY_S
@@ -245,6 +253,11 @@ def main(argv: list[str] | None = None) -> int:
             )
             rec = [c[k]["worst_recovery_s"] for k in LABELS if c[k]["worst_recovery_s"] is not None]
             print(line + (f"{max(rec):>12.1f}" if rec else f"{'':>12}"))
+    print("\norderings (checked on the mean over the seeds): ratio of the means, per-seed ratios; 'within' where the")
+    print("seeds disagree, i.e. the ordering is within the spread across seeds and one drive could not call it:")
+    for name, o in orderings.items():
+        per = ", ".join(f"{r:.3f}" for r in o["per_seed_ratio"])
+        print(f"  {name:<52}{o['ratio_of_means']:>7.3f}  [{per}]{'  within' if o['within_seed_spread'] else ''}")
     failed = [k for k, v in checks.items() if not v]
     print(f"\n{len(checks) - len(failed)} of {len(checks)} goals met" + ("" if not failed else "; missed:"))
     for k in failed:
@@ -260,6 +273,7 @@ def main(argv: list[str] | None = None) -> int:
         "overrides": args.overrides,
         "wall_s": time.perf_counter() - t_start,
         "cells": cells,
+        "orderings": orderings,
         "checks": checks,
         "passed": not failed,
     }
