@@ -114,6 +114,12 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return np.stack([o, -z, y, z, o, -x, -y, x, o], axis=-1).reshape(v.shape[:-1] + (3, 3))
 
 
+def _rows_times(v: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``v @ R`` for (N, 3) rows and a (3, 3) matrix, summed in a fixed order: BLAS's ``dgemm`` would sum by the
+    CPU's kernel, and the same seed would give other bits on another CPU (docs/CONVENTIONS.md)."""
+    return v[:, :1] * R[0] + v[:, 1:2] * R[1] + v[:, 2:3] * R[2]
+
+
 def so3_exp(phi: np.ndarray) -> np.ndarray:
     """Rodrigues' formula: rotation vectors, shape (..., 3), to rotations, shape (..., 3, 3)."""
     phi = np.asarray(phi, np.float64)
@@ -162,8 +168,8 @@ def simulate_imu_with_bias(
         lever = np.cross(alpha, r_body) + np.cross(omega, np.cross(omega, r_body))
         acc = acc + np.einsum("nij,nj->ni", R_wb, lever)
     f_body = np.einsum("nji,nj->ni", R_wb, acc - GRAVITY_WORLD_MPS2)
-    f_imu = f_body @ R_body_imu  # R_imu_body f = (R_body_imu^T f)
-    w_imu = omega @ R_body_imu
+    f_imu = _rows_times(f_body, R_body_imu)  # R_imu_body f = (R_body_imu^T f)
+    w_imu = _rows_times(omega, R_body_imu)
     n = len(motion)
     ba = np.zeros((n, 3))
     bg = np.zeros((n, 3))
