@@ -18,7 +18,7 @@ variant                what differs
 ``one_thread``         one thread for OpenBLAS, numba's parallel loops and torch's intra-op pool
 ``inputs_1ulp``        every IMU sample and lidar point moved by one ULP at random: the size of the difference
                        between numpy's AVX-512 SVML trigonometry (Intel) and glibc's (elsewhere), which this
-                       machine cannot run
+                       machine cannot run (not with ``--suite``: the suite makes its own inputs)
 =====================  =====================================================================================
 
 Each variant computes, for the seeds ``--seeds`` (60 s drives; the default 7, 1, 2 are the test suite's):
@@ -65,6 +65,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(HERE))
 
 VARIANTS: dict[str, dict[str, str]] = {
     "default": {},
@@ -221,16 +222,7 @@ def _town(ulp: bool) -> tuple[dict, dict]:
 
 def child(seeds: list[int], out: Path) -> None:
     if os.environ.get("BENCH_REPRO_NO_FASTMATH") == "1":  # before anything imports numba's decorators
-        import numba
-
-        def _without_fastmath(decorate):
-            def wrapped(*args, **kwargs):
-                kwargs.pop("fastmath", None)
-                return decorate(*args, **kwargs)
-
-            return wrapped
-
-        numba.njit = numba.jit = _without_fastmath(numba.njit)
+        import _no_fastmath  # noqa: F401
     if os.environ.get("OMP_NUM_THREADS") == "1":
         import torch
 
@@ -273,9 +265,9 @@ def _orderings(seeds: list[int]) -> list[tuple[str, list[str], list[str], float]
         out.append(
             (f"{p}outliers: batch <= 0.8 x isam2_online", [p + "outliers/batch"], [p + "outliers/isam2_online"], 0.8)
         )
-        out.append((f"{p}noisy_imu: batch < ekf", [p + "noisy_imu/batch"], [p + "noisy_imu/ekf"], 1.0))
+        out.append((f"{p}noisy_imu: batch < 0.8 x ekf", [p + "noisy_imu/batch"], [p + "noisy_imu/ekf"], 0.8))
         out.append(
-            (f"{p}noisy_imu: isam2_smoothed < ekf", [p + "noisy_imu/isam2_smoothed"], [p + "noisy_imu/ekf"], 1.0)
+            (f"{p}noisy_imu: isam2_smoothed < 0.8 x ekf", [p + "noisy_imu/isam2_smoothed"], [p + "noisy_imu/ekf"], 0.8)
         )
         out.append(
             (f"{p}poisoned start, GNC < 5 x clean batch", [p + "poisoned_start_gnc/batch"], [p + "clean/batch"], 5.0)
@@ -335,12 +327,14 @@ def main(argv: list[str] | None = None) -> int:
             cmd = [sys.executable, __file__, "--seeds", args.seeds, "--child", str(out)]
             subprocess.run(cmd, env=_env(v, Path(tmp)), check=True)
             results[v] = json.loads(out.read_text())
-            if args.suite:
+            if args.suite and v not in PERTURBED_INPUTS:  # (the suite makes its own inputs)
                 t0 = time.perf_counter()
-                proc = subprocess.run(
-                    [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"],
-                    cwd=ROOT, env=_env(v, Path(tmp)), capture_output=True, text=True,
-                )  # fmt: skip
+                env = _env(v, Path(tmp))
+                cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"]
+                if env.get("BENCH_REPRO_NO_FASTMATH") == "1":
+                    env["PYTHONPATH"] = os.pathsep.join([str(HERE), env.get("PYTHONPATH", "")])
+                    cmd += ["-p", "_no_fastmath"]
+                proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
                 last = (proc.stdout.strip().splitlines() or [""])[-1]
                 suite[v] = {"returncode": proc.returncode, "summary": last, "wall_s": time.perf_counter() - t0}
                 print(f"  suite: {last}", flush=True)
