@@ -125,6 +125,15 @@ def main(argv: list[str] | None = None) -> int:
         "online iSAM2 <= EKF": o <= e,
         "IMU-only > 50 m": mean["imu_only"]["ape_mean_m"] > 50.0,
     }
+    # the orderings are checked on the mean over the drives; per drive they say how close each one is
+    orderings = {}
+    for a, b in (("isam2_online", "ekf"), ("batch", "ekf"), ("batch", "isam2_online")):
+        per = {n: d["rows"][a]["ape_mean_m"] / d["rows"][b]["ape_mean_m"] for n, d in per_drive.items()}
+        orderings[f"{a} / {b}"] = {"per_drive": per, "within_drive_spread": min(per.values()) <= 1 <= max(per.values())}
+    print("\nper-drive ratios of the orderings ('within': the drives disagree, one drive could not call it):")
+    for name, o in orderings.items():
+        per = ", ".join(f"{v:.2f}" for v in o["per_drive"].values())
+        print(f"  {name:<24} [{per}]{'  within' if o['within_drive_spread'] else ''}")
     print()
     for k, v in checks.items():
         print(f"{k}: {'PASS' if v else 'FAIL'}")
@@ -136,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
         "model_info": info,
         "tracking": asdict(cfg.tracking),
         "seconds_per_registered_frame": spf,
+        "orderings": orderings,
         "checks": checks,
     })  # fmt: skip
     return 0 if all(checks.values()) else 1
