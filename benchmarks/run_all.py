@@ -3,8 +3,8 @@
 Each benchmark writes its JSON to benchmarks/results/ and exits non-zero on a missed target; this script runs them
 as a user would (``python benchmarks/NAME.py ...``), prints each one's table as it runs, then a summary (exit
 code and wall time per benchmark), and writes benchmarks/results/run_all.json. On the 2-core machines of this
-project the whole set takes about two hours (bench_robustness alone about 35 min); ``--only`` and ``--skip``
-pick a subset.
+project the whole set takes over two hours (bench_robustness alone about 35 min, bench_reproducibility about
+15); ``--only`` and ``--skip`` pick a subset.
 
     python benchmarks/run_all.py [--only bench_crop,bench_kitti_gps] [--skip bench_robustness]
 """
@@ -32,6 +32,7 @@ BENCHMARKS: dict[str, list[str]] = {
     "bench_kitti_gps_every7": ["--every-n", "7"],
     "bench_sim_registration": [],
     "bench_robustness": [],
+    "bench_reproducibility": [],
     "bench_registration": [],
     "bench_registration_speed": [],
 }
