@@ -343,12 +343,12 @@ def main(argv: list[str] | None = None) -> int:
     checks: dict[str, bool] = {}
     # 1. fingerprints
     print(f"\ninput fingerprints against default (seeds {seeds}):")
-    print(f"{'variant':<20}{'estimator inputs':>20}{'town files':>14}")
+    print(f"{'variant':<20}{'estimator inputs':>20}  town files")
     for v in variants:
         fp, fp0 = results[v]["fingerprints"], ref["fingerprints"]
         est = [k for k in fp0 if not k.startswith("town/") and fp[k] != fp0[k]]
         town = [k for k in fp0 if k.startswith("town/") and fp[k] != fp0[k]]
-        print(f"{v:<20}{'identical' if not est else f'{len(est)} differ':>20}{', '.join(town) or 'identical':>14}")
+        print(f"{v:<20}{'identical' if not est else f'{len(est)} differ':>20}  {', '.join(town) or 'identical'}")
         if v not in PERTURBED_INPUTS:
             checks[f"{v}: estimator inputs bit-identical"] = not est
     # 2. figures: change across variants against the spread across seeds
