@@ -152,9 +152,9 @@ def test_what_outliers_poison_in_a_start_from_the_measurements():
 
 def test_gnc_from_the_poisoned_start():
     """Graduated non-convexity from the same poisoned start (velocity form, started on the measurements, 123 m off)
-    gets most of the way: measured 0.177 m, 3.1x the clean drive's batch (1.8-3.7x over seeds 1-12; not all the
-    way: the option stays off by default; docs/estimators.md); it down-weights 132 measurements for 117 outliers
-    (1.09-1.20x over the seeds)."""
+    gets most of the way: measured 0.177 m, 3.1x the clean drive's batch (1.8-3.7x over seeds 1-12, up to 4.2x on
+    21-23; not all the way: the option stays off by default; docs/estimators.md); it down-weights 132 measurements
+    for 117 outliers (1.09-1.20x over the seeds)."""
     snapped = _run("outliers", ("batch",), _FROZEN + _FROM_MEASUREMENTS)["batch"].metrics.ape_mean_m
     gnc = _run("outliers", ("batch",), _FROZEN + _FROM_MEASUREMENTS + ("batch.batch.optimizer=gnc",))
     assert gnc["batch"].metrics.ape_mean_m < min(snapped / 100, 5 * _run("clean")["batch"].metrics.ape_mean_m)
