@@ -25,21 +25,25 @@ def _along_across_factor(sigma_xy_m: float, yaw_rad: float, along_factor: float)
     return np.array([[c * a, -s * b], [s * a, c * b]])
 
 
-def measurement_cov(sigma_xy_m: float, sigma_yaw_rad: float | None, yaw_rad: float, along_factor: float) -> np.ndarray:
-    """Covariance of (x, y[, yaw]) with the position error ``along_factor`` times larger along the heading.
-
-    Returns:
-        shape (3, 3), or (2, 2) when ``sigma_yaw_rad`` is None.
-    """
-    A = _along_across_factor(sigma_xy_m, yaw_rad, along_factor)
+def _cov_from_factor(A: np.ndarray, sigma_yaw_rad: float | None) -> np.ndarray:
+    """``A A^T`` (written out, no BLAS), with ``sigma_yaw_rad**2`` appended as a third, uncorrelated variance."""
     off = A[0, 0] * A[1, 0] + A[0, 1] * A[1, 1]
-    cov_xy = np.array([[A[0, 0] ** 2 + A[0, 1] ** 2, off], [off, A[1, 0] ** 2 + A[1, 1] ** 2]])  # A A^T, no BLAS
+    cov_xy = np.array([[A[0, 0] ** 2 + A[0, 1] ** 2, off], [off, A[1, 0] ** 2 + A[1, 1] ** 2]])
     if sigma_yaw_rad is None:
         return cov_xy
     cov = np.zeros((3, 3))
     cov[:2, :2] = cov_xy
     cov[2, 2] = sigma_yaw_rad**2
     return cov
+
+
+def measurement_cov(sigma_xy_m: float, sigma_yaw_rad: float | None, yaw_rad: float, along_factor: float) -> np.ndarray:
+    """Covariance of (x, y[, yaw]) with the position error ``along_factor`` times larger along the heading.
+
+    Returns:
+        shape (3, 3), or (2, 2) when ``sigma_yaw_rad`` is None.
+    """
+    return _cov_from_factor(_along_across_factor(sigma_xy_m, yaw_rad, along_factor), sigma_yaw_rad)
 
 
 def simulate_pose_measurements(
@@ -101,11 +105,11 @@ def simulate_pose_measurements(
     out: list[PoseMeasurement] = []
     for k in range(len(t)):
         x, y, yaw = xy_yaw[k]
-        cov = measurement_cov(sigma_xy_m, None if position_only else sigma_yaw_rad, yaw, along_track_factor)
+        A = _along_across_factor(sigma_xy_m, float(yaw), along_track_factor)
+        cov = _cov_from_factor(A, None if position_only else sigma_yaw_rad)
         # e = A n with A A^T = cov, written out: rng.multivariate_normal factors cov by an SVD whose basis, for
         # the near-isotropic covariances here, depends on the LAPACK/BLAS kernel, i.e. on the CPU.
         n_k = rng.standard_normal(len(cov))
-        A = _along_across_factor(sigma_xy_m, float(yaw), along_track_factor)
         e = np.array([A[0, 0] * n_k[0] + A[0, 1] * n_k[1], A[1, 0] * n_k[0] + A[1, 1] * n_k[1]])
         if not position_only:
             e = np.append(e, sigma_yaw_rad * n_k[2])
