@@ -66,6 +66,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(ROOT / "tests"))
 
 VARIANTS: dict[str, dict[str, str]] = {
     "default": {},
@@ -81,21 +82,6 @@ VARIANTS: dict[str, dict[str, str]] = {
 PERTURBED_INPUTS = ("inputs_1ulp",)
 DURATION_S = 60.0
 MAX_REL_CHANGE = 1e-6
-#: the test suite's tiny town drive (tests/train_fixtures.py's TINY_SIM, seed 12 suburban)
-TINY_TOWN = [
-    "seed=12",
-    "style=suburban",
-    "duration_s=3",
-    "render_every=10",
-    "preview=false",
-    "town_overrides=[size_m=300]",
-    "rig.perspective_width_px=320",
-    "rig.perspective_height_px=96",
-    "rig.fisheye_size_px=128",
-    "sensors.lidar.n_azimuth=256",
-    "aerial.margin_m=60",
-    "aerial.supersample=1",
-]
 
 
 def _sha(*arrays: np.ndarray) -> str:
@@ -189,12 +175,16 @@ def _kitti_figures() -> dict:
 
 def _town(ulp: bool) -> tuple[dict, dict]:
     """The tiny town drive: its files' fingerprints and single-frame registration errors with the shipped model."""
+    from train_fixtures import TINY_SIM  # imported here: after the child's numba patch, like every geoloc module
+
     from geoloc.sim.drive import load_simulation_config, simulate_drive
     from runners.cli import main as cli_main
 
+    # the test suite's tiny town drive (tests/test_model_register.py's)
+    tiny = ["seed=12", "style=suburban", *TINY_SIM]
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "drive"
-        simulate_drive(root, load_simulation_config("sim/default.yaml", TINY_TOWN), progress=False)
+        simulate_drive(root, load_simulation_config("sim/default.yaml", tiny), progress=False)
         prints: dict[str, str] = {}
         for kind, pattern in (("lidar", "*.bin"), ("images", "*.png"), ("tiles", "*.jpg")):
             h = hashlib.sha256()
