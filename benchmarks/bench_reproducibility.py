@@ -57,7 +57,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -111,14 +110,7 @@ def _drive_figures(seed: int, ulp: bool) -> tuple[dict, dict]:
     base = ImuNoiseConfig()
     imu = simulate_imu(motion, None, base, np.random.default_rng(seed + 1))
     clean = simulate_pose_measurements(motion, 10.0, 0.5, math.radians(0.5), np.random.default_rng(seed + 2))
-    noise = replace(
-        base,
-        accel_noise_density_mps2_rthz=5 * base.accel_noise_density_mps2_rthz,
-        gyro_noise_density_radps_rthz=5 * base.gyro_noise_density_radps_rthz,
-        accel_bias_rw_mps2_rts=5 * base.accel_bias_rw_mps2_rts,
-        gyro_bias_rw_radps_rts=5 * base.gyro_bias_rw_radps_rts,
-    )
-    imu5 = simulate_imu(motion, None, noise, np.random.default_rng(seed + 1))
+    imu5 = simulate_imu(motion, None, base.scaled(white_noise=5.0, bias_rw=5.0), np.random.default_rng(seed + 1))
     if ulp:
         rng = np.random.default_rng(seed + 100)
         imu, imu5 = (ImuSamples(s.t_s, _one_ulp(s.accel_mps2, rng), _one_ulp(s.gyro_radps, rng)) for s in (imu, imu5))

@@ -34,7 +34,6 @@ import argparse
 import math
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -76,15 +75,7 @@ MAX_OUTSIDE = 0.01  # ... at all but this share of the outage's epochs (worst se
 def make_drives(seed: int, duration_s: float, factors: tuple[float, float]) -> dict:
     """The four drives of one seed and IMU column (``factors``: see :data:`COLUMNS`): row -> (Drive, faults)."""
     motion = random_drive_motion(seed=seed, duration_s=duration_s)
-    base = ImuNoiseConfig()
-    noise_factor, bias_rw_factor = factors
-    noise = replace(
-        base,
-        accel_noise_density_mps2_rthz=base.accel_noise_density_mps2_rthz * noise_factor,
-        gyro_noise_density_radps_rthz=base.gyro_noise_density_radps_rthz * noise_factor,
-        accel_bias_rw_mps2_rts=base.accel_bias_rw_mps2_rts * bias_rw_factor,
-        gyro_bias_rw_radps_rts=base.gyro_bias_rw_radps_rts * bias_rw_factor,
-    )
+    noise = ImuNoiseConfig().scaled(*factors)
     imu = simulate_imu(motion, None, noise, np.random.default_rng(seed + 1))
     clean = simulate_pose_measurements(
         motion, RATE_HZ, SIGMA_XY_M, math.radians(SIGMA_YAW_DEG), np.random.default_rng(seed + 2)

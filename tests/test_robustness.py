@@ -215,17 +215,9 @@ NOISY_SEEDS = (7, 1, 2)
 def _noisy_imu_runs(seed: int) -> dict[str, dict[str, float]]:
     """A 60 s drive whose IMU is 5x the datasheet in white noise and bias walks: mean APE of every row with the
     shipped configs (``shipped``) and of the graph's rows with the datasheet's white noise (``datasheet``)."""
-    from dataclasses import replace
-
     motion = random_drive_motion(seed=seed, duration_s=DURATION_S)
     b = ImuNoiseConfig()
-    noise = replace(
-        b,
-        accel_noise_density_mps2_rthz=5 * b.accel_noise_density_mps2_rthz,
-        gyro_noise_density_radps_rthz=5 * b.gyro_noise_density_radps_rthz,
-        accel_bias_rw_mps2_rts=5 * b.accel_bias_rw_mps2_rts,
-        gyro_bias_rw_radps_rts=5 * b.gyro_bias_rw_radps_rts,
-    )
+    noise = b.scaled(white_noise=5.0, bias_rw=5.0)
     imu = simulate_imu(motion, None, noise, np.random.default_rng(seed + 1))
     clean = simulate_pose_measurements(motion, 10.0, 0.5, math.radians(0.5), np.random.default_rng(seed + 2))
     t_gt = np.concatenate([[motion.t_s[0]], [m.t_s for m in clean]])

@@ -33,7 +33,7 @@ exact for piecewise-linear world acceleration) used by the tests.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import ClassVar
 
 import numpy as np
@@ -91,6 +91,17 @@ class ImuNoiseConfig:
     def noise_free() -> ImuNoiseConfig:
         """All noise terms zero."""
         return ImuNoiseConfig(100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def scaled(self, white_noise: float, bias_rw: float) -> ImuNoiseConfig:
+        """This IMU with its white-noise densities times ``white_noise`` and its bias random walks times
+        ``bias_rw`` (turn-on biases and rate kept): an IMU noisier than its datasheet."""
+        return replace(
+            self,
+            accel_noise_density_mps2_rthz=white_noise * self.accel_noise_density_mps2_rthz,
+            gyro_noise_density_radps_rthz=white_noise * self.gyro_noise_density_radps_rthz,
+            accel_bias_rw_mps2_rts=bias_rw * self.accel_bias_rw_mps2_rts,
+            gyro_bias_rw_radps_rts=bias_rw * self.gyro_bias_rw_radps_rts,
+        )
 
 
 @dataclass(frozen=True, eq=False)
