@@ -7,6 +7,8 @@ All functions are pure numpy and accept a leading batch dimension where stated.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -25,6 +27,8 @@ __all__ = [
     "T_from_xy_yaw",
     "with_xy_yaw",
     "unit_from_azimuth_elevation",
+    "relative_xy_yaw",
+    "compose_xy_yaw",
 ]
 
 
@@ -161,3 +165,20 @@ def unit_from_azimuth_elevation(azimuth_rad, elevation_rad) -> np.ndarray:
     shape (..., 3)."""
     cos_el = np.cos(elevation_rad)
     return np.stack([cos_el * np.cos(azimuth_rad), cos_el * np.sin(azimuth_rad), np.sin(elevation_rad)], axis=-1)
+
+
+def relative_xy_yaw(xy_yaw_to: np.ndarray, xy_yaw_from: np.ndarray) -> np.ndarray:
+    """(x_m, y_m, yaw_rad) of the frame ``from`` in the frame ``to``: ``T_to^-1 T_from`` of two planar poses given in
+    one frame."""
+    x0, y0, a0 = (float(v) for v in xy_yaw_to)
+    x1, y1, a1 = (float(v) for v in xy_yaw_from)
+    c, s = math.cos(a0), math.sin(a0)
+    dx, dy = x1 - x0, y1 - y0
+    return np.array([c * dx + s * dy, -s * dx + c * dy, float(wrap_angle_rad(a1 - a0))])
+
+
+def compose_xy_yaw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The planar pose ``a * b``: ``b`` (given in ``a``'s frame) in ``a``'s parent frame."""
+    x, y, t = (float(v) for v in a)
+    c, s = math.cos(t), math.sin(t)
+    return np.array([x + c * b[0] - s * b[1], y + s * b[0] + c * b[1], float(wrap_angle_rad(t + b[2]))])

@@ -19,7 +19,8 @@ def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "register",
         help="register every K-th frame against the aerial tiles, the search centred on a perturbed prior",
-        description="Single-frame registration: the prior is the ground truth moved by a seeded uniform draw "
+        description="Registration of single frames (or of the last seconds of frames, --accumulate-s): the prior "
+        "is the ground truth moved by a seeded uniform draw "
         "(within --prior-offset-m, within --prior-offset-deg), the aerial crop is centred and rotated on it, and "
         "the best hypothesis is written as OUT/measurements.csv (generic CSV drive format, world frame), "
         "OUT/registrations.csv and OUT/registration.json (recall, errors, frames/s, peak memory, model).",
@@ -36,6 +37,10 @@ def register(subparsers) -> None:
     parser.add_argument("--prior-offset-m", type=float, default=8.0, help="prior position offset radius, metres")
     parser.add_argument("--prior-offset-deg", type=float, default=5.0, help="prior yaw offset bound, degrees")
     parser.add_argument("--seed", type=int, default=0, help="seed of the prior draws")
+    parser.add_argument("--accumulate-s", type=float, default=None, metavar="S",
+                        help="accumulate the frames of the last S seconds into each registration, moved by the "
+                        "ground truth's relative motion with an estimator-sized error (default: the model's own "
+                        "accumulate_s; 0: single frames)")  # fmt: skip
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=_run)
@@ -69,5 +74,6 @@ def _register(args, out: Path) -> dict:
         drive, TileSource(tiles_dir), registrator, args.every_n, args.prior_offset_m, args.prior_offset_deg,
         args.seed, progress=not args.no_progress,
         info={"model": model_name if args.method == "learned" else None, "model_info": info},
+        accumulate_s=model.cfg.accumulate_s if args.accumulate_s is None else args.accumulate_s,
     )  # fmt: skip
     return write_registration_outputs(out, reg)

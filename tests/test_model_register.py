@@ -53,6 +53,25 @@ def test_register_writes_its_outputs(tiny_drive, tmp_path, args):
     assert np.all(np.linalg.norm(est - prior, axis=1) <= ModelConfig().search_radius_m * np.sqrt(2) + 1e-6)
 
 
+@pytest.mark.slow
+def test_register_accumulates_earlier_frames(tiny_drive, tmp_path, monkeypatch):
+    """--accumulate-s: each frame after the first gets the earlier frames of the window (each lifted once), moved by
+    the relative ground truth into its grid; the run records the window."""
+    from geoloc.model.registration import Registrator
+
+    counts, lifts = [], []
+    volume, lift = Registrator.volume, Registrator.lift
+    monkeypatch.setattr(
+        Registrator, "volume", lambda self, g, c, past=(): counts.append(len(past)) or volume(self, g, c, past)
+    )
+    monkeypatch.setattr(Registrator, "lift", lambda self, g: lifts.append(1) or lift(self, g))
+    out = tmp_path / "acc"
+    assert _run_register(tiny_drive, out, "--method", "ncc", "--accumulate-s", "1.5") == 0
+    summary = json.loads((out / "registration.json").read_text())
+    assert summary["accumulate_s"] == 1.5 and summary["frames"] == 4
+    assert counts[0] == 0 and all(c >= 1 for c in counts[1:]) and len(lifts) == 4, (counts, lifts)
+
+
 def test_model_file_round_trip_and_errors(tmp_path):
     model, info = load_model("untrained", ModelConfig(feature_dim=4))
     path = save_model(tmp_path / "m.pt", model, {"steps": 7})

@@ -85,6 +85,32 @@ def test_positive_is_ncc_argmax(fixture_data, rotate: bool, flip: bool):
     _check_offsets(offsets, f"rotate={rotate} flip={flip}")
 
 
+def test_accumulated_frames_land_on_the_positive(fixture_data):
+    """With accumulation every earlier frame of the window is moved into the frame's body frame by the relative
+    ground truth and turned and mirrored with it: the oracle colours of all of them still peak exactly at the
+    positive (rotate and flip on; each frame's colours are right only at its own true pose, so a wrong relative
+    motion smears the peak off). Fewer frames for some samples, none past the window."""
+    from dataclasses import replace
+
+    cfg0, drives = fixture_data
+    cfg = replace(cfg0, accumulate_s=1.0, accumulate_max_frames=4)  # frames 0.5 s apart: two earlier ones
+    rot = cfg.rotations_deg()
+    aug = AugmentConfig(shift_frac=0.3, colour_jitter=0.0, accumulate_keep=1.0, accumulate_noise_m_per_s=0.0,
+                        accumulate_noise_deg_per_s=0.0)  # fmt: skip
+    maker = SampleMaker(cfg, aug, rot)
+    offsets = []
+    for seed in SEEDS:
+        for i in range(len(drives[0].frames)):
+            s = maker.make(drives[0], i, np.random.default_rng([seed, i]))
+            assert len(s.ground.get("past", [])) == min(i, 2)
+            if i >= 2:
+                offsets.append(_argmax_offset(maker, s, rot, cfg))
+    _check_offsets(offsets, "accumulated")
+    fewer = SampleMaker(cfg, replace(aug, accumulate_keep=0.0), rot)
+    counts = {len(fewer.make(drives[0], 5, np.random.default_rng(k)).ground.get("past", [])) for k in range(30)}
+    assert counts == {0, 1}, counts
+
+
 def test_rotation_subset_symmetric(fixture_data):
     """rotation_subset: n indices (all for n <= 0 or n >= R), increasing, symmetric about 0 (so every index's
     mirror is in it, as the flip needs), the 0-degree hypothesis exactly when n is odd; same for an even R."""

@@ -35,6 +35,9 @@ class ModelConfig:
         max_points: at most this many lidar points per frame.
         cov_temperature: temperature of the softmax over scores that gives a registration's (uncalibrated)
             covariance.
+        accumulate_s: the lifted points of the frames of the last this many seconds are moved into the current
+            frame by the relative motion and accumulated into its grid (0: the single frame, the paper's).
+        accumulate_max_frames: at most this many earlier frames.
     """
 
     RANGES: ClassVar[dict[str, str]] = {
@@ -52,6 +55,8 @@ class ModelConfig:
         "voxel_m": ">=0",
         "max_points": ">=1",
         "cov_temperature": ">0",
+        "accumulate_s": ">=0",
+        "accumulate_max_frames": ">=0",
     }
 
     backbone: str = "small"
@@ -70,6 +75,8 @@ class ModelConfig:
     voxel_m: float = 0.35
     max_points: int = 12000
     cov_temperature: float = 0.02
+    accumulate_s: float = 0.0
+    accumulate_max_frames: int = 4
 
     def __post_init__(self):
         if self.backbone not in ("small", "convnext_t"):

@@ -1,7 +1,10 @@
-"""Single-frame registration of a drive's frames (``geoloc register``): each K-th frame is registered with the
-search centred on a prior that is the ground truth moved by a seeded uniform draw (within a disc of
-``prior_offset_m``, within ``prior_offset_deg`` of yaw). Results are in the drive's world frame, the frame of its
-ground truth and of the estimators' TUM files.
+"""Registration of a drive's frames (``geoloc register``): each K-th frame is registered with the search centred
+on a prior that is the ground truth moved by a seeded uniform draw (within a disc of ``prior_offset_m``, within
+``prior_offset_deg`` of yaw). With accumulation (``accumulate_s`` > 0) the frames of the last seconds (every frame
+with sensor data, registered or not) are lifted once each and accumulated into the registered frame's grid, moved
+by the ground truth's relative motion with a drawn error of an estimator's (``relative_noise``, per second of
+separation). Results are in the drive's world frame, the frame of its ground truth and of the estimators' TUM
+files.
 """
 
 from __future__ import annotations
@@ -21,8 +24,9 @@ from geoloc.geo import LocalFrame
 from geoloc.geometry import wrap_angle_rad
 from geoloc.io.atomic import write_json_atomic, write_text_atomic
 from geoloc.io.generic_csv import write_measurements_csv
+from geoloc.model.accumulation import noisy_relative_xy_yaw
 from geoloc.model.lifting import prepare_ground
-from geoloc.model.registration import RegistrationResult, Registrator
+from geoloc.model.registration import PointSet, RegistrationResult, Registrator
 from geoloc.types import Drive, PoseMeasurement
 
 __all__ = ["DriveRegistration", "draw_prior", "recall_summary", "register_drive", "write_registration_outputs"]
@@ -109,8 +113,13 @@ def register_drive(
     seed: int = 0,
     progress: bool = True,
     info: dict | None = None,
+    accumulate_s: float = 0.0,
+    relative_noise: tuple[float, float] = (0.05, 0.1),
 ) -> DriveRegistration:
     """Registers every ``every_n``-th frame of a drive that has images, a scan and ground truth.
+
+    ``accumulate_s``: seconds of earlier frames accumulated into each registration (at most the model config's
+    ``accumulate_max_frames``); ``relative_noise``: (m per s, deg per s) sigmas of their relative motion's error.
 
     Frames without a scan, without any image, or whose prior has no aerial imagery are skipped and named in
     ``skipped`` (with the reason); the run goes on.
@@ -129,6 +138,40 @@ def register_drive(
     results, frames, truths, skipped = [], [], [], {}
     t_start = time.perf_counter()
     chosen = drive.frames[:: max(1, int(every_n))]
+    accumulating = accumulate_s > 0 and cfg.accumulate_max_frames > 0
+    lifted: dict[int, tuple[float, np.ndarray, PointSet]] = {}  # frame -> (t_s, truth, points): each lifted once
+
+    def ground_of(f):
+        images = {name: f.load_image(name) for name in f.image_paths}
+        return prepare_ground(
+            images, f.load_scan(), drive.rig, reach_m=cfg.reach_m, target_pixels=cfg.ground_pixels,
+            voxel_m=cfg.voxel_m, max_points=cfg.max_points, rng=np.random.default_rng(f.index),
+        )  # fmt: skip
+
+    def past_of(f, truth, rng) -> tuple[PointSet, ...]:
+        """The earlier frames of the window in ``f``'s body frame (unreadable ones are left out)."""
+        if not accumulating:
+            return ()
+        out = []
+        for g in sorted(
+            (g for g in drive.frames if f.t_s - accumulate_s - 1e-6 <= g.t_s < f.t_s), key=lambda g: -g.t_s
+        ):
+            if len(out) >= cfg.accumulate_max_frames:
+                break
+            if g.index not in lifted:
+                j = gt.index_at(g.t_s, 0.05) if g.scan_path is not None and g.image_paths else None
+                if j is None:
+                    continue
+                try:
+                    lifted[g.index] = (g.t_s, gt_xy_yaw[j], registrator.lift(ground_of(g)))
+                except (OSError, ValueError):
+                    continue
+            t_g, truth_g, pts = lifted[g.index]
+            rel = noisy_relative_xy_yaw(truth, truth_g, f.t_s - t_g, *relative_noise, rng)
+            out.append(pts.moved(rel))
+        for k in [k for k, v in lifted.items() if v[0] < f.t_s - accumulate_s - 1.0]:
+            del lifted[k]
+        return tuple(out)
 
     def prepare(f):
         """Reads and prepares one frame: (truth, prior, ground input, crop, seconds), or why it cannot be used.
@@ -143,11 +186,7 @@ def register_drive(
         prior = draw_prior(truth, prior_offset_m, prior_offset_deg, np.random.default_rng([seed, f.index]))
         try:
             t0 = time.perf_counter()
-            images = {name: f.load_image(name) for name in f.image_paths}
-            ground = prepare_ground(
-                images, f.load_scan(), drive.rig, reach_m=cfg.reach_m, target_pixels=cfg.ground_pixels,
-                voxel_m=cfg.voxel_m, max_points=cfg.max_points, rng=np.random.default_rng(f.index),
-            )  # fmt: skip
+            ground = ground_of(f)
             crop = tiles.crop_local(frame_local, *prior, cfg.mpp, cfg.aerial_size_px)
         except (OSError, ValueError) as e:
             return str(e)
@@ -162,8 +201,14 @@ def register_drive(
             log.warning("frame %d: not registered: %s", f.index, prepared)
             continue
         truth, prior, ground, crop, prep_s = prepared
+        past = past_of(f, truth, np.random.default_rng([seed, f.index, 1]))
         try:
-            res = registrator.register(ground, crop, prior, t_s=f.t_s)
+            if accumulating:  # lifted once: later frames accumulate it
+                t0 = time.perf_counter()
+                lifted[f.index] = (f.t_s, truth, registrator.lift(ground))
+                prep_s += time.perf_counter() - t0
+                ground = lifted[f.index][2]
+            res = registrator.register(ground, crop, prior, t_s=f.t_s, past=past)
         except ValueError as e:
             skipped[f.index] = str(e)
             log.warning("frame %d: not registered: %s", f.index, e)
@@ -174,7 +219,7 @@ def register_drive(
     if skipped:
         log.warning("%d of %d frames not registered (see registration.json)", len(skipped), len(chosen))
     meta = {"prior_offset_m": prior_offset_m, "prior_offset_deg": prior_offset_deg, "seed": seed,
-            "every_n": every_n, "method": registrator.method, **(info or {})}  # fmt: skip
+            "every_n": every_n, "method": registrator.method, "accumulate_s": accumulate_s, **(info or {})}  # fmt: skip
     return DriveRegistration(
         tuple(results), tuple(frames), np.array(truths).reshape(-1, 3), skipped, time.perf_counter() - t_start, meta
     )

@@ -20,7 +20,7 @@ from geoloc.model.grid import splat_rotations
 from geoloc.model.lifting import lift_features
 from geoloc.model.matching import ScoreVolume, fft_size
 
-__all__ = ["ncc_volume", "grey"]
+__all__ = ["ncc_volume", "ncc_scores", "grey"]
 
 _LUMA = torch.tensor([0.299, 0.587, 0.114])
 
@@ -51,6 +51,29 @@ def ncc_volume(
         alpha: minimum overlap share.
         source: ``colour`` (grey value of the lifted images) or ``intensity`` (lidar intensity).
     """
+    points = []
+    for g in ground:
+        xy, vals = [], []
+        for f in [g, *g.get("past", ())]:
+            if source == "intensity":
+                vals.append(f["intensity"][:, None])
+            else:
+                vals.append(lift_features([grey(im) for im in f["images"]], f["grid_uv"], f["seen"]))  # (N, 1)
+            xy.append(f["xy"])
+        points.append((torch.cat(xy), torch.cat(vals)))
+    return ncc_scores(aerial, aerial_valid, points, rotations_deg, cfg, search_px, alpha)
+
+
+def ncc_scores(
+    aerial: torch.Tensor,
+    aerial_valid: torch.Tensor,
+    points: list[tuple[torch.Tensor, torch.Tensor]],
+    rotations_deg: np.ndarray,
+    cfg: ModelConfig,
+    search_px: int,
+    alpha: float,
+) -> ScoreVolume:
+    """NCC scores of lifted ground values: per sample the points' (N, 2) grid-frame positions and (N, 1) values."""
     B, _, A, _ = aerial.shape
     G = cfg.grid_size_px
     D = int(search_px)
@@ -59,12 +82,8 @@ def ncc_volume(
     va = aerial_valid.to(aerial.dtype)
     a = grey(aerial)[:, 0] * va
     grids, masks = [], []
-    for g in ground:
-        if source == "intensity":
-            vals = g["intensity"][:, None]
-        else:
-            vals = lift_features([grey(im) for im in g["images"]], g["grid_uv"], g["seen"])  # (N, 1)
-        grid, valid = splat_rotations(g["xy"], vals, rotations_deg, G, cfg.mpp, normalize=False)
+    for xy, vals in points:
+        grid, valid = splat_rotations(xy, vals, rotations_deg, G, cfg.mpp, normalize=False)
         grids.append(grid[:, 0])
         masks.append(valid)
     gg = torch.stack(grids)  # (B, R, G, G)

@@ -28,6 +28,8 @@ from geoloc.model.matching import ScoreVolume, correlate, crop_to_world, grid_re
 from geoloc.model.networks import build_feature_net
 
 __all__ = [
+    "PointSet",
+    "frames_of",
     "RegistrationModel",
     "RegistrationResult",
     "Registrator",
@@ -47,22 +49,66 @@ def _image_tensor(img: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.array(img, np.float32)).permute(2, 0, 1).div_(255.0)
 
 
-def ground_batch(ground: GroundInput, xy_grid_m: np.ndarray | None = None) -> dict:
+def ground_batch(ground: GroundInput, xy_grid_m: np.ndarray | None = None, past: list[dict] | None = None) -> dict:
     """One sample's ground tensors: ``images`` (list of (3, h, w) float in [0, 1]), ``grid_uv`` (n_cam, N, 2),
-    ``seen`` (n_cam, N), ``xy`` (N, 2) the points in the grid frame (default: the body frame), ``intensity`` (N,)."""
+    ``seen`` (n_cam, N), ``xy`` (N, 2) the points in the grid frame (default: the body frame), ``intensity`` (N,);
+    ``past``: earlier frames accumulated into the same grid (ground dicts whose ``xy`` are in this frame's grid
+    frame), when given."""
     xy = ground.xy_body_m if xy_grid_m is None else xy_grid_m
-    return {
+    out = {
         "images": [_image_tensor(im) for im in ground.images],
         "grid_uv": torch.from_numpy(np.ascontiguousarray(ground.grid_uv, np.float32)),
         "seen": torch.from_numpy(np.ascontiguousarray(ground.seen)),
         "xy": torch.from_numpy(np.ascontiguousarray(xy, np.float32)),
         "intensity": torch.from_numpy(np.ascontiguousarray(ground.intensity, np.float32)),
     }
+    if past:
+        out["past"] = list(past)
+    return out
+
+
+def frames_of(ground: dict) -> list[dict]:
+    """The frames of one sample's ground dict: itself, then the past frames accumulated with it."""
+    return [ground, *ground.get("past", ())]
 
 
 def batch_to(ground: dict, device: torch.device | str) -> dict:
     """A :func:`ground_batch` dict on ``device``."""
-    return {k: [t.to(device) for t in v] if isinstance(v, list) else v.to(device) for k, v in ground.items()}
+    out = {}
+    for k, v in ground.items():
+        if k == "past":
+            out[k] = [batch_to(f, device) for f in v]
+        else:
+            out[k] = [t.to(device) for t in v] if isinstance(v, list) else v.to(device)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class PointSet:
+    """Lifted ground points of one frame, ready for the grid.
+
+    Attributes:
+        xy_m: shape (N, 2) float64, the points' x (forward) and y (left) in the frame they were lifted in (the
+            frame's body frame) or moved into (:meth:`moved`).
+        values: shape (N, c) float32 tensor, their features (or grey values for NCC).
+    """
+
+    xy_m: np.ndarray
+    values: torch.Tensor
+
+    def moved(self, T_to_from_xy_yaw: np.ndarray) -> PointSet:
+        """The points in another planar frame: ``T_to_from_xy_yaw`` = (x_m, y_m, yaw_rad) of this set's frame in
+        the other one."""
+        x, y, yaw = (float(v) for v in T_to_from_xy_yaw)
+        c, s = math.cos(yaw), math.sin(yaw)
+        p = self.xy_m
+        return PointSet(np.stack([c * p[:, 0] - s * p[:, 1] + x, s * p[:, 0] + c * p[:, 1] + y], axis=1), self.values)
+
+    @staticmethod
+    def concat(sets: list[PointSet]) -> PointSet:
+        if len(sets) == 1:
+            return sets[0]
+        return PointSet(np.concatenate([p.xy_m for p in sets]), torch.cat([p.values for p in sets]))
 
 
 def aerial_batch(crops: list[AerialCrop]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -133,15 +179,19 @@ class RegistrationModel(nn.Module):
         """
         cfg = self.cfg
         fa = F.normalize(self.aerial_net(aerial), dim=1, eps=1e-6)  # (B, c, A, A)
-        all_images = [im for g in ground for im in g["images"]]
-        maps = self.ground_feature_maps(all_images)
+        frames = [frames_of(g) for g in ground]
+        maps = self.ground_feature_maps([im for fs in frames for f in fs for im in f["images"]])
         grids, grid_valid = [], []
         k = 0
-        for g in ground:
-            n = len(g["images"])
-            point_feats = lift_features(maps[k : k + n], g["grid_uv"], g["seen"])  # (N, c)
-            k += n
-            grid, valid = splat_rotations(g["xy"], point_feats, rotations_deg, cfg.grid_size_px, cfg.mpp)
+        for fs in frames:
+            xy, feats = [], []
+            for f in fs:  # each frame's features lifted with its own cameras, then one grid of all
+                n = len(f["images"])
+                feats.append(lift_features(maps[k : k + n], f["grid_uv"], f["seen"]))  # (N_f, c)
+                xy.append(f["xy"])
+                k += n
+            xy_all, feats_all = (xy[0], feats[0]) if len(fs) == 1 else (torch.cat(xy), torch.cat(feats))
+            grid, valid = splat_rotations(xy_all, feats_all, rotations_deg, cfg.grid_size_px, cfg.mpp)
             grids.append(grid)
             grid_valid.append(valid)
         return correlate(
@@ -276,35 +326,67 @@ class Registrator:
         self.keep_volume = keep_volume
         self.rotations_deg = cfg.rotations_deg()
 
-    def volume(self, ground: GroundInput, crop: AerialCrop) -> ScoreVolume:
-        """The score volume of one frame, (1, R, 2D+1, 2D+1)."""
+    def lift(self, ground: GroundInput) -> PointSet:
+        """A frame's lidar points (body frame) with their lifted features (grey values for ``ncc``): what a frame
+        adds to a grid, computed once and reusable when later frames accumulate it."""
+        g = batch_to(ground_batch(ground), self.device)
+        with torch.inference_mode():
+            if self.method == "ncc":
+                from geoloc.model.ncc import grey
+
+                vals = lift_features([grey(im) for im in g["images"]], g["grid_uv"], g["seen"])
+            else:
+                vals = lift_features(self.model.ground_feature_maps(g["images"]), g["grid_uv"], g["seen"])
+        return PointSet(np.asarray(ground.xy_body_m, np.float64), vals)
+
+    def volume_of_points(self, points: PointSet, crop: AerialCrop) -> ScoreVolume:
+        """The score volume of lifted points (one frame's or several frames' moved into one frame) against a crop,
+        (1, R, 2D+1, 2D+1)."""
         cfg = self.cfg
         if crop.height_px != cfg.aerial_size_px or crop.width_px != cfg.aerial_size_px:
             raise ValueError(f"aerial crop is {crop.width_px}x{crop.height_px}, the model takes {cfg.aerial_size_px}")
         if abs(crop.mpp - cfg.mpp) > 1e-9:
             raise ValueError(f"aerial crop has {crop.mpp} m/px, the model takes {cfg.mpp}")
         aerial, aerial_valid = (t.to(self.device) for t in aerial_batch([crop]))
-        g = batch_to(ground_batch(ground), self.device)
+        xy = torch.from_numpy(points.xy_m).to(self.device)
         with torch.inference_mode():
             if self.method == "ncc":
-                from geoloc.model.ncc import ncc_volume
+                from geoloc.model.ncc import ncc_scores
 
-                return ncc_volume(aerial, aerial_valid, [g], self.rotations_deg, cfg, cfg.search_px, cfg.alpha)
-            return self.model(aerial, aerial_valid, [g], self.rotations_deg, cfg.search_px, cfg.alpha)
+                return ncc_scores(aerial, aerial_valid, [(xy, points.values)], self.rotations_deg, cfg,
+                                  cfg.search_px, cfg.alpha)  # fmt: skip
+            fa = F.normalize(self.model.aerial_net(aerial), dim=1, eps=1e-6)
+            grid, valid = splat_rotations(xy, points.values, self.rotations_deg, cfg.grid_size_px, cfg.mpp)
+            return correlate(fa, aerial_valid, grid[None], valid[None], self.rotations_deg, cfg.mpp, cfg.search_px,
+                             cfg.alpha)  # fmt: skip
+
+    def volume(self, ground: GroundInput | PointSet, crop: AerialCrop, past: tuple[PointSet, ...] = ()) -> ScoreVolume:
+        """The score volume of one frame (its ground input, or its points already lifted), (1, R, 2D+1, 2D+1), with
+        the lifted points of earlier frames (already moved into this frame's body frame) accumulated into its grid
+        when given."""
+        points = ground if isinstance(ground, PointSet) else self.lift(ground)
+        return self.volume_of_points(PointSet.concat([points, *past]), crop)
 
     def register(
-        self, ground: GroundInput, crop: AerialCrop, prior_xy_yaw: np.ndarray, t_s: float = float("nan")
+        self,
+        ground: GroundInput | PointSet,
+        crop: AerialCrop,
+        prior_xy_yaw: np.ndarray,
+        t_s: float = float("nan"),
+        past: tuple[PointSet, ...] = (),
     ) -> RegistrationResult:
         """Registers one frame.
 
         Args:
-            ground: the frame's ground input (:func:`geoloc.model.lifting.prepare_ground`).
+            ground: the frame's ground input (:func:`geoloc.model.lifting.prepare_ground`), or its points already
+                lifted (:meth:`lift`).
             crop: the aerial crop centred on the prior with the prior heading up, of the model's size and mpp.
             prior_xy_yaw: (x_m, y_m, yaw_rad), the pose the crop was taken at (world frame).
             t_s: the frame's time, carried into the result.
+            past: earlier frames' lifted points in this frame's body frame, accumulated into its grid.
         """
         t0 = time.perf_counter()
-        vol = self.volume(ground, crop)
+        vol = self.volume(ground, crop, past)
         scores = vol.scores[0].double().cpu().numpy()
         valid = vol.valid[0].cpu().numpy()
         prior = np.asarray(prior_xy_yaw, np.float64)
@@ -319,7 +401,7 @@ class Registrator:
             xy_yaw=xy_yaw,
             score=score,
             cov=crop_cov_to_world(cov_crop, float(prior[2])),
-            n_points=ground.n_points,
+            n_points=len(ground.xy_m) if isinstance(ground, PointSet) else ground.n_points,
             n_valid=int(valid.sum()),
             elapsed_s=time.perf_counter() - t0,
             volume=vol if self.keep_volume else None,

@@ -13,10 +13,12 @@ import torch
 from geoloc.aerial import TileSource
 from geoloc.geo import LocalFrame
 from geoloc.geometry import wrap_angle_rad
+from geoloc.model.accumulation import noisy_relative_xy_yaw
 from geoloc.model.config import ModelConfig
 from geoloc.model.drive_registration import draw_prior, recall_summary
-from geoloc.model.registration import RegistrationModel, Registrator
+from geoloc.model.registration import PointSet, RegistrationModel, Registrator
 from geoloc.train.cache import CachedDrive, load_ground
+from geoloc.train.samples import AugmentConfig
 
 __all__ = ["EvalResult", "VolumeSet", "collect_volumes", "draw_prior", "evaluate_cached", "recall_summary"]
 
@@ -66,8 +68,16 @@ def evaluate_cached(
     prior_offset_deg: float,
     seed: int,
     method: str = "learned",
+    relative_noise: tuple[float, float] | None = None,
 ) -> EvalResult:
-    """Registers ``n_frames`` frames spread evenly over ``drives`` (all frames when fewer) at drawn priors."""
+    """Registers ``n_frames`` frames spread evenly over ``drives`` (all frames when fewer) at drawn priors.
+
+    With accumulation (``cfg.accumulate_s``) the earlier frames of the window are accumulated, moved by the
+    ground truth's relative motion with a drawn error of ``relative_noise`` = (m per s, deg per s) sigmas per second
+    of separation (:func:`geoloc.model.accumulation.noisy_relative_xy_yaw`; default: the training augmentation's)."""
+    if relative_noise is None:
+        aug = AugmentConfig()
+        relative_noise = (aug.accumulate_noise_m_per_s, aug.accumulate_noise_deg_per_s)
     was_training = model.training if model is not None else False
     device = next(model.parameters()).device.type if model is not None else "cpu"
     reg = Registrator(model, cfg, method=method, device=device)  # puts the model in eval mode
@@ -75,6 +85,13 @@ def evaluate_cached(
     if n_frames < len(index):
         index = [index[k] for k in np.linspace(0, len(index) - 1, n_frames).round().astype(int)]
     tiles = {d: TileSource(drive.tiles_dir) for d, drive in enumerate(drives)}
+    lifted: dict[tuple[int, int], PointSet] = {}
+
+    def lift(d: int, j: int) -> PointSet:  # each frame lifted once, as a tracker keeps them
+        if (d, j) not in lifted:
+            lifted[(d, j)] = reg.lift(load_ground(drives[d].frame_path(j)))
+        return lifted[(d, j)]
+
     rows = []
     with torch.inference_mode():
         for d, i in index:
@@ -82,10 +99,17 @@ def evaluate_cached(
             rng = np.random.default_rng([seed, d, int(drive.frames[i])])
             truth = drive.xy_yaw[i]
             prior = draw_prior(truth, prior_offset_m, prior_offset_deg, rng)
+            past = []
+            for j in range(i - 1, -1, -1) if cfg.accumulate_s > 0 else ():
+                dt = float(drive.t_s[i] - drive.t_s[j])
+                if dt > cfg.accumulate_s + 1e-6 or len(past) >= cfg.accumulate_max_frames:
+                    break
+                rel = noisy_relative_xy_yaw(truth, drive.xy_yaw[j], dt, *relative_noise, rng)
+                past.append(lift(d, j).moved(rel))
             ground = load_ground(drive.frame_path(i))
             t0 = time.perf_counter()
             crop = tiles[d].crop_local(LocalFrame(drive.anchor), *prior, cfg.mpp, cfg.aerial_size_px)
-            res = reg.register(ground, crop, prior)
+            res = reg.register(ground, crop, prior, past=tuple(past))
             rows.append((drive.name, int(drive.frames[i]), prior, res.xy_yaw, truth, res.score,
                          time.perf_counter() - t0))  # fmt: skip
     if model is not None and was_training:

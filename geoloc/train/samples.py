@@ -9,7 +9,10 @@ rotation ``beta`` of the whole scene (aerial image and lidar together) and a ran
   ``centre + (du, dv)``;
 - the lidar points are turned by ``beta`` (then mirrored with the crop), so hypothesis ``(r_k, dv, du)`` (for a
   mirrored sample ``(-r_k, dv, -du)``; the rotation set is symmetric) is exactly the ground truth;
-- colour jitter on the aerial and the ground images.
+- colour jitter on the aerial and the ground images;
+- with accumulation (``model.accumulate_s``), the earlier frames of the window are moved into the frame's body
+  frame by the ground truth's relative motion perturbed by an estimator-sized error, turned and mirrored with it,
+  and lifted into the same grid (some samples get fewer of them, down to none).
 """
 
 from __future__ import annotations
@@ -24,8 +27,9 @@ import torch
 from geoloc.aerial import TileSource
 from geoloc.geo import LocalFrame
 from geoloc.geometry import rot_z
+from geoloc.model.accumulation import noisy_relative_xy_yaw
 from geoloc.model.config import ModelConfig
-from geoloc.model.registration import aerial_batch, ground_batch
+from geoloc.model.registration import PointSet, aerial_batch, ground_batch
 from geoloc.train.cache import CachedDrive, load_ground
 
 __all__ = ["AugmentConfig", "Sample", "SampleMaker", "colour_jitter"]
@@ -40,17 +44,29 @@ class AugmentConfig:
         rotate: random rotation of aerial image and lidar together.
         flip: random mirror of aerial image and lidar together.
         colour_jitter: strength of brightness, contrast, saturation and per-channel gain jitter (0: none).
+        accumulate_keep: with accumulation (``model.accumulate_s``), the share of samples that get every earlier
+            frame of the window; the others get a uniform draw of fewer, down to none (a drive's first frames, a
+            frame after a gap).
+        accumulate_noise_m_per_s: the relative motion that moves an earlier frame is perturbed by a position error
+            of this sigma per second of separation, each axis (what an estimator's relative motion is off by) ...
+        accumulate_noise_deg_per_s: ... and a yaw error of this sigma.
     """
 
     RANGES: ClassVar[dict[str, str]] = {
         "shift_frac": "[0, 1]",
         "colour_jitter": ">=0",
+        "accumulate_keep": "[0, 1]",
+        "accumulate_noise_m_per_s": ">=0",
+        "accumulate_noise_deg_per_s": ">=0",
     }
 
     shift_frac: float = 0.4
     rotate: bool = True
     flip: bool = True
     colour_jitter: float = 0.2
+    accumulate_keep: float = 0.7
+    accumulate_noise_m_per_s: float = 0.05
+    accumulate_noise_deg_per_s: float = 0.1
 
 
 def colour_jitter(image: np.ndarray, strength: float, rng: np.random.Generator) -> np.ndarray:
@@ -116,6 +132,24 @@ class SampleMaker:
         centre = [half] if (R % 2 and n % 2) else []
         return np.sort(np.concatenate([pick, R - 1 - pick, centre]).astype(np.int64))
 
+    def _past(self, drive: CachedDrive, i: int, rng: np.random.Generator) -> list[tuple[int, np.ndarray]]:
+        """The earlier frames accumulated with frame ``i`` and each one's pose in frame ``i``'s body frame
+        ((x_m, y_m, yaw_rad), the ground truth's relative motion with a drawn error), newest first."""
+        cfg, aug = self.cfg, self.augment
+        if cfg.accumulate_s <= 0 or cfg.accumulate_max_frames < 1:
+            return []
+        js = [j for j in range(i - 1, -1, -1) if drive.t_s[i] - drive.t_s[j] <= cfg.accumulate_s + 1e-6]
+        js = js[: cfg.accumulate_max_frames]
+        if js and rng.random() >= aug.accumulate_keep:
+            js = js[: int(rng.integers(len(js)))]
+        out = []
+        for j in js:
+            dt = float(drive.t_s[i] - drive.t_s[j])
+            rel = noisy_relative_xy_yaw(drive.xy_yaw[i], drive.xy_yaw[j], dt, aug.accumulate_noise_m_per_s,
+                                        aug.accumulate_noise_deg_per_s, rng)  # fmt: skip
+            out.append((j, rel))
+        return out
+
     def make(self, drive: CachedDrive, i: int, rng: np.random.Generator, subset: np.ndarray | None = None) -> Sample:
         """The sample of frame ``i`` of ``drive`` for the draws of ``rng``.
 
@@ -153,7 +187,16 @@ class SampleMaker:
             g.grid_uv,
             g.seen,
         )
-        gb = ground_batch(jittered, xy.astype(np.float32))
+        past = []
+        for j, rel in self._past(drive, i, rng):  # earlier frames in this frame's body frame, turned and mirrored
+            gj = load_ground(drive.frame_path(j))
+            pj = PointSet(gj.xy_body_m.astype(np.float64), torch.empty(0)).moved(rel).xy_m @ rot_z(beta)[:2, :2].T
+            if flip:
+                pj = pj * np.array([1.0, -1.0])
+            gj = type(gj)(gj.camera_names, tuple(colour_jitter(im, aug.colour_jitter, rng) for im in gj.images),
+                          gj.xy_body_m, gj.z_body_m, gj.intensity, gj.grid_uv, gj.seen)  # fmt: skip
+            past.append(ground_batch(gj, pj.astype(np.float32)))
+        gb = ground_batch(jittered, xy.astype(np.float32), past)
         side = 2 * D + 1
         positive = (k * side + (dv + D)) * side + (du + D)
         a_img, a_valid = aerial_batch([type(crop)(np.ascontiguousarray(image), np.ascontiguousarray(valid), crop.mpp,
