@@ -174,7 +174,7 @@ def run_closed_loop(
 RECORD_COLUMNS = (
     "frame", "t_s", "status", "wide", "prior_x_m", "prior_y_m", "prior_yaw_rad", "prior_sigma_x_m", "prior_sigma_y_m",
     "prior_sigma_yaw_rad", "x_m", "y_m", "yaw_rad", "sigma_x_m", "sigma_y_m", "sigma_yaw_rad", "score",
-    "translation_sigma_m", "mahalanobis_sq", "elapsed_s", "reason",
+    "translation_sigma_m", "prominence", "unmeasured", "rival_ratio", "mahalanobis_sq", "elapsed_s", "reason",
 )  # fmt: skip
 
 
@@ -189,9 +189,10 @@ def write_registrations(out_dir: str | Path, name: str, records: Sequence[Regist
         ps = np.sqrt(np.diag(r.prior_cov))
         if c is not None:
             sig = np.sqrt(np.diag(c.cov))
-            vals = [*c.xy_yaw, *sig, c.score, c.translation_sigma_m, c.mahalanobis_sq]
+            vals = [*c.xy_yaw, *sig, c.score, c.translation_sigma_m, c.prominence, c.unmeasured, c.rival_ratio,
+                    c.mahalanobis_sq]  # fmt: skip
         else:
-            vals = [float("nan")] * 9
+            vals = [float("nan")] * 12
         row = [str(r.frame), repr(r.t_s), r.status, str(int(r.wide)), *map(repr, map(float, r.prior_xy_yaw)),
                *map(repr, map(float, ps)), *map(repr, map(float, vals)), repr(r.elapsed_s),
                '"' + r.reason.replace('"', "'") + '"']  # fmt: skip
