@@ -46,13 +46,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--work", default=str(here.parent / "runs" / "bench_tracking"), help="simulated drives")
     p.add_argument("--out", default=str(here / "results" / "bench_tracking.json"))
     p.add_argument("--progress", action="store_true")
+    p.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="key=value",
+        help="config overrides as on the command line (not the default configuration: for development)",
+    )
     args = p.parse_args(argv)
 
     towns = [(int(s.split(":")[0]), s.split(":")[1]) for s in args.drives.split(",")]
     if any(seed < 6000 for seed, _ in towns):
         raise SystemExit("--drives: seeds below 6000 are used by training, validation and other benchmarks")
     model, info = load_model()
-    cfg = load_run_configs(ESTIMATORS)
+    cfg = load_run_configs(ESTIMATORS, args.overrides)
     per_drive = {}
     for seed, style in towns:
         name = f"{style}_{seed}"
@@ -144,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         "duration_s": args.duration_s,
         "model_info": info,
         "tracking": asdict(cfg.tracking),
+        "overrides": args.overrides,
         "seconds_per_registered_frame": spf,
         "orderings": orderings,
         "checks": checks,

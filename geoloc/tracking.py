@@ -7,10 +7,16 @@ registration updates the estimator as a :class:`~geoloc.types.PoseMeasurement`. 
 :class:`geoloc.estimation.interface.Estimator` runs this loop: the EKF, online iSAM2, or a batch smoother stepped
 causally.
 
-Lost track: when the prediction's position sigma exceeds ``lost.max_position_sigma_m`` or ``lost.max_rejections``
-registrations in a row were rejected, the tracker is *lost*: it registers with a wider search (translations and
-rotations, :class:`LostConfig`) and a prior widened by that search, until a registration is accepted again
-(*recovered*). Every loss and recovery is an event of the result.
+Lost track: the tracker is *lost* when its own consistency says so: the recent registrations disagree with its
+predictions more than their covariances allow (the sum of the last ``lost.nis_window`` registrations' normalised
+innovations squared, each clipped at the single registration's gate, above the chi-square quantile
+``lost.nis_probability`` of their measured degrees of freedom), or ``lost.max_rejections`` registrations in a row
+were rejected, or the prediction's position sigma exceeds ``lost.max_position_sigma_m`` (an along-road sigma grows
+there when the frames cannot see along the road). Lost, it registers with a wider search (translations and
+rotations, :class:`LostConfig`) and a prior widened by that search, until a registration is accepted
+(*recovered*); while lost only registrations that measure the position in both directions are accepted (a crop
+centred on the wrong stretch of a road still fits across it, at that stretch's heading). Every loss and recovery
+is an event of the result.
 
 Faults never stop the loop: a frame without a scan or images, an image that does not decode, a prior outside the
 aerial imagery are recorded (status ``skipped`` with the reason) and the estimator goes on with the IMU.
@@ -31,8 +37,10 @@ from tqdm import tqdm
 from geoloc.aerial import TileSource
 from geoloc.calibration import CalibratedRegistration, CalibrationConfig, calibrate_volume
 from geoloc.config import load_config
+from geoloc.estimation.gating import chi2_quantile
 from geoloc.estimation.interface import EstimationError, Estimator, InitialState, Trajectory
 from geoloc.geo import LocalFrame
+from geoloc.geometry import compose_xy_yaw, relative_xy_yaw
 from geoloc.types import Drive, Frame, ImuSamples, PoseMeasurement
 
 if TYPE_CHECKING:  # geoloc.model imports torch; the configs here load without it (the CLI starts fast)
@@ -61,6 +69,9 @@ class LostConfig:
     Attributes:
         max_position_sigma_m: lost when the prediction's largest position sigma exceeds this.
         max_rejections: lost after this many rejected registrations in a row.
+        nis_window: lost when the last this many registrations (accepted or rejected, each NIS clipped at the
+            calibration's ``max_mahalanobis_sq``) sum to more than ...
+        nis_probability: ... the chi-square quantile of this probability for their measured degrees of freedom.
         wide_search_radius_m: translations searched while lost, each axis.
         wide_n_rotations: rotation hypotheses while lost ...
         wide_max_rotation_deg: ... from -max to +max, evenly spaced.
@@ -69,6 +80,8 @@ class LostConfig:
     RANGES: ClassVar[dict[str, str]] = {
         "max_position_sigma_m": ">0",
         "max_rejections": ">=1",
+        "nis_window": ">=1",
+        "nis_probability": "(0, 1)",
         "wide_search_radius_m": ">0",
         "wide_n_rotations": ">=1",
         "wide_max_rotation_deg": ">=0",
@@ -76,6 +89,8 @@ class LostConfig:
 
     max_position_sigma_m: float = 4.0
     max_rejections: int = 5
+    nis_window: int = 5
+    nis_probability: float = 0.999
     wide_search_radius_m: float = 24.0
     wide_n_rotations: int = 41
     wide_max_rotation_deg: float = 20.0
@@ -92,6 +107,9 @@ class TrackingConfig:
             models, so its covariance is overconfident; a prior tighter than the truth would pull each
             registration onto the prediction and confirm it (0: the prediction's covariance as it is, the paper).
         prior_floor_sigma_deg: the same for the heading.
+        accumulate_s: the earlier frames of the last this many seconds are accumulated into each registration's
+            grid, moved by the estimator's predicted motion between registrations (None: the model's own
+            ``accumulate_s``, what it was trained with; 0: single frames).
         calibration: score volume -> measurement.
         lost: losing and recovering track.
     """
@@ -100,11 +118,13 @@ class TrackingConfig:
         "register_every_n": ">=1",
         "prior_floor_sigma_m": ">=0",
         "prior_floor_sigma_deg": ">=0",
+        "accumulate_s": ">=0",
     }
 
     register_every_n: int = 1
     prior_floor_sigma_m: float = 1.0
     prior_floor_sigma_deg: float = 1.0
+    accumulate_s: float | None = None
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     lost: LostConfig = field(default_factory=LostConfig)
 
@@ -132,6 +152,7 @@ class RegistrationRecord:
         reason: why it was rejected or skipped.
         calibrated: the calibrated registration (None when skipped).
         elapsed_s: reading, networks, matching and calibration.
+        accumulated: earlier frames accumulated into the registration's grid.
     """
 
     t_s: float
@@ -143,6 +164,7 @@ class RegistrationRecord:
     reason: str = ""
     calibrated: CalibratedRegistration | None = None
     elapsed_s: float = 0.0
+    accumulated: int = 0
 
     @property
     def measurement(self) -> PoseMeasurement | None:
@@ -237,6 +259,7 @@ class FrameRegistrar:
         method: str = "learned",
         device: str = "cpu",
     ):
+        from geoloc.model.accumulation import FrameWindow
         from geoloc.model.registration import Registrator
 
         if drive.rig is None or drive.anchor is None:
@@ -247,6 +270,8 @@ class FrameRegistrar:
         self.frame_local = LocalFrame(drive.anchor)
         self.normal = Registrator(model, model_cfg, method=method, device=device)
         self.wide = Registrator(model, _wide_config(model_cfg, self.cfg.lost), method=method, device=device)
+        acc_s = model_cfg.accumulate_s if self.cfg.accumulate_s is None else self.cfg.accumulate_s
+        self.window = FrameWindow(acc_s, model_cfg.accumulate_max_frames)
 
     def prepare(self, frame: Frame, prior_xy_yaw: np.ndarray, wide: bool = False):
         """Reads a frame and crops the aerial imagery at the prior: (ground input, crop), or why it cannot be
@@ -269,15 +294,30 @@ class FrameRegistrar:
             return f"aerial imagery covers {100 * crop.valid.mean():.0f} % of the crop"
         return ground, crop
 
-    def register(self, frame: Frame, prior_xy_yaw: np.ndarray, prior_cov: np.ndarray, wide: bool = False):
+    def register(
+        self,
+        frame: Frame,
+        prior_xy_yaw: np.ndarray,
+        prior_cov: np.ndarray,
+        wide: bool = False,
+        odometry_xy_yaw: np.ndarray | None = None,
+        growth_cov: np.ndarray | None = None,
+    ):
         """Registers one frame with the search centred on ``prior_xy_yaw`` (world) and calibrates it.
+
+        Args:
+            frame: the frame.
+            prior_xy_yaw: the prediction (x_m, y_m, yaw_rad), world frame; prior_cov: the calibration's prior.
+            wide: the wide (lost) search.
+            odometry_xy_yaw: the frame's pose in an odometry frame (the estimator's predicted motion chained
+                between registrations): with accumulation, earlier frames are moved by it and this one is kept;
+                None: this frame alone.
+            growth_cov: the odometry's accumulated uncertainty up to this frame (world axes), (3, 3).
 
         Returns:
             A :class:`RegistrationRecord`; faults (missing or unreadable sensor data, no aerial imagery around the
             prior) give status ``skipped``, never an exception.
         """
-        import torch
-
         t0 = time.perf_counter()
         reg = self.wide if wide else self.normal
         prior = np.asarray(prior_xy_yaw, np.float64)
@@ -290,16 +330,26 @@ class FrameRegistrar:
         prepared = self.prepare(frame, prior, wide)
         if isinstance(prepared, str):
             return skipped(prepared)
-        with torch.inference_mode():
-            vol = reg.volume(*prepared)
+        ground, crop = prepared
+        points = reg.lift(ground)
+        past, rel_cov = (), None
+        if odometry_xy_yaw is not None:
+            past, rel_cov = self.window.past(frame.t_s, odometry_xy_yaw, growth_cov, len(points.xy_m))
+            self.window.push(frame.t_s, points, odometry_xy_yaw, growth_cov)
+        from geoloc.model.registration import PointSet
+
+        vol = reg.volume_of_points(PointSet.concat([points, *past]), crop)
         scores = vol.scores[0].double().cpu().numpy()
         valid = vol.valid[0].cpu().numpy()
         if not valid.any():
             return skipped("no hypothesis overlaps the aerial imagery enough")
-        c = calibrate_volume(scores, valid, vol.rotations_deg, vol.mpp, prior, prior_cov, self.cfg.calibration)
-        status = "accepted" if c.accepted else "rejected"
-        return RegistrationRecord(frame.t_s, frame.index, wide, prior, prior_cov, status, c.reason, c,
-                                  time.perf_counter() - t0)  # fmt: skip
+        c = calibrate_volume(scores, valid, vol.rotations_deg, vol.mpp, prior, prior_cov, self.cfg.calibration,
+                             extra_cov=rel_cov if past else None)  # fmt: skip
+        status, reason = ("accepted" if c.accepted else "rejected"), c.reason
+        if wide and c.accepted and not c.position_measured:  # lost, the crop may sit on another stretch of road
+            status, reason = "rejected", "lost: measures the position in one direction only"
+        return RegistrationRecord(frame.t_s, frame.index, wide, prior, prior_cov, status, reason, c,
+                                  time.perf_counter() - t0, len(past))  # fmt: skip
 
 
 def registration_frames(drive: Drive, t0_s: float, every_n: int) -> list[Frame]:
@@ -357,6 +407,9 @@ def track(
     records: list[RegistrationRecord] = []
     events: list[TrackEvent] = []
     lost, rejections = False, 0
+    nis: list[tuple[float, int]] = []  # (clipped NIS, measured degrees of freedom) of the recent registrations
+    nis_cap = registrar.cfg.calibration.max_mahalanobis_sq
+    odometry, growth, last = None, np.zeros((3, 3)), None  # the predicted motion chained between registrations
     for t in tqdm(epochs, desc=f"track {estimator.name}", unit="epoch", disable=not progress, leave=False):
         k = int(np.searchsorted(imu.t_s, t, side="right"))
         if k > j:
@@ -367,17 +420,37 @@ def track(
         if frame is not None:
             pred = estimator.predict(float(t))
             sigma_m = _position_sigma_m(pred.cov_xy_yaw)
-            if not lost and (sigma_m > lost_cfg.max_position_sigma_m or rejections >= lost_cfg.max_rejections):
-                why = (f"position sigma {sigma_m:.1f} m" if sigma_m > lost_cfg.max_position_sigma_m
-                       else f"{rejections} registrations rejected in a row")  # fmt: skip
+            why = None
+            if sigma_m > lost_cfg.max_position_sigma_m:
+                why = f"position sigma {sigma_m:.1f} m"
+            elif rejections >= lost_cfg.max_rejections:
+                why = f"{rejections} registrations rejected in a row"
+            elif len(nis) >= lost_cfg.nis_window:
+                total, dof = sum(v for v, _ in nis), sum(d for _, d in nis)
+                limit = chi2_quantile(lost_cfg.nis_probability, dof)
+                if total > limit:
+                    why = f"registrations inconsistent: NIS {total:.1f} over {len(nis)} (dof {dof}) > {limit:.1f}"
+            if not lost and why is not None:
                 lost = True
+                nis.clear()
                 events.append(TrackEvent(float(t), "lost", why))
                 log.info("%s: lost track at t=%.2f s (%s)", estimator.name, t, why)
             prior_cov = np.array(pred.cov_xy_yaw, np.float64) + floor
             if lost:  # the prediction is not to be trusted: widen the prior's window to the wide search
                 prior_cov = prior_cov + np.diag([wide_sigma_m**2, wide_sigma_m**2, wide_sigma_rad**2])
-            rec = registrar.register(frame, pred.xy_yaw, prior_cov, wide=lost)
+            if last is None:
+                odometry = np.array(pred.xy_yaw, np.float64)
+            else:
+                odometry = compose_xy_yaw(odometry, relative_xy_yaw(last.xy_yaw, pred.xy_yaw))
+                d = np.asarray(pred.cov_xy_yaw) - np.asarray(last.cov_xy_yaw)
+                w, V = np.linalg.eigh(0.5 * (d + d.T))
+                growth = growth + (V * np.clip(w, 0.0, None)) @ V.T
+            rec = registrar.register(frame, pred.xy_yaw, prior_cov, lost, odometry, growth)
             records.append(rec)
+            c = rec.calibrated
+            if c is not None and not lost:
+                nis.append((min(c.mahalanobis_sq, nis_cap), max(1, 3 - c.unmeasured)))
+                del nis[: -lost_cfg.nis_window]
             if rec.status == "skipped":
                 log.warning("%s: frame %d not registered: %s", estimator.name, frame.index, rec.reason)
             elif rec.status == "rejected":
@@ -387,6 +460,7 @@ def track(
                 m = rec.measurement
                 if lost:
                     lost = False
+                    nis.clear()
                     events.append(TrackEvent(float(t), "recovered", "registration accepted"))
                     log.info("%s: recovered at t=%.2f s", estimator.name, t)
         try:
@@ -395,6 +469,8 @@ def track(
             raise EstimationError(f"{estimator.name}: failed at the epoch t={t:.3f} s: {e}") from e
         if not np.isfinite(state.T_world_body).all():
             raise EstimationError(f"{estimator.name}: non-finite state at the epoch t={t:.3f} s")
+        if frame is not None:
+            last = state
     return TrackingResult(
         causal=estimator.causal_trajectory(),
         final=estimator.final_trajectory(),

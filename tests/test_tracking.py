@@ -171,3 +171,49 @@ def test_batch_smooths_the_registrations_of_the_loop_that_held():
     assert _steadiest_loop({"ekf": Loop(1, 170), "isam2": Loop(1, 160)}) == "ekf"
     assert _steadiest_loop({"ekf": Loop(0, 170), "isam2": Loop(0, 170)}) == "isam2"
     assert _steadiest_loop({"ekf": Loop(3, 10)}) == "ekf"
+
+
+class _StubRegistrar:
+    """Registrations without networks: the ground truth moved by ``offset(k)`` for the k-th registration, with a
+    tight covariance, gated against the prior as :func:`geoloc.calibration.calibrate_volume` gates."""
+
+    def __init__(self, drive, cfg, offset):
+        self.cfg, self.drive, self.offset, self.k = cfg, drive, offset, 0
+
+    def register(self, frame, prior_xy_yaw, prior_cov, wide=False, odometry_xy_yaw=None, growth_cov=None):
+        from geoloc.calibration import CalibratedRegistration
+        from geoloc.tracking import RegistrationRecord
+
+        gt = self.drive.ground_truth
+        i = int(np.argmin(np.abs(gt.t_s - frame.t_s)))
+        z = gt.xy_yaw[i] + np.array([*self.offset(self.k), 0.0])
+        self.k += 1
+        R = np.diag([0.3**2, 0.3**2, math.radians(0.5) ** 2])
+        e = z - prior_xy_yaw
+        m2 = float(e @ np.linalg.solve(prior_cov + R, e))
+        ok = m2 <= self.cfg.calibration.max_mahalanobis_sq
+        c = CalibratedRegistration(z, R, R, 0.5, 0.2, 0.3, 0, True, 0.0, m2, ok, "" if ok else "far from the prior")
+        return RegistrationRecord(frame.t_s, frame.index, wide, prior_xy_yaw, prior_cov,
+                                  "accepted" if ok else "rejected", c.reason, c)  # fmt: skip
+
+
+def test_lost_from_its_own_consistency(sim_root):
+    """Registrations that each pass the gate but jump 2.2 m back and forth across the road are more than their
+    covariances and the prediction's allow: the loop counts itself lost from the NIS of the last registrations,
+    long before sigma or rejections would; registrations at the truth never do."""
+    drive = open_drive(sim_root)
+    gt = drive.ground_truth
+    t0 = float(gt.t_s[0])
+    vel = (gt.T_world_body[1, :3, 3] - gt.T_world_body[0, :3, 3]) / (gt.t_s[1] - gt.t_s[0])
+    initial = InitialState(gt.T_world_body[0], np.diag([0.5, 0.5, math.radians(1.0) ** 2]), vel, 0.5)
+    cfg = load_tracking_config()
+    frames = registration_frames(drive, t0, 1)
+    runs = {}
+    for name, offset in (("jumping", lambda k: (0.0, 2.2 * (-1) ** k)), ("truth", lambda k: (0.0, 0.0))):
+        est = EkfEstimator(load_config(EkfConfig, "estimators/ekf.yaml"), drive.rig.T_body_imu)
+        runs[name] = track(est, drive.imu, frames, _StubRegistrar(drive, cfg, offset), initial, t0)
+    jumping = runs["jumping"]
+    lost = [e for e in jumping.events if e.kind == "lost"]
+    assert lost and "inconsistent" in lost[0].reason, jumping.events
+    assert jumping.counts()["rejected"] < cfg.lost.max_rejections
+    assert not runs["truth"].events
