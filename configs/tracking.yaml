@@ -9,3 +9,15 @@ lost:
   wide_search_radius_m: 24.0    # while lost: translations searched, each axis
   wide_n_rotations: 41          # ... and rotations, evenly spaced over +-wide_max_rotation_deg
   wide_max_rotation_deg: 20.0
+odometry:                       # lidar odometry between consecutive registered frames (schema:
+  enabled: true                 # geoloc.odometry.LidarOdometryConfig): relative motions for the EKF, iSAM2, batch
+  min_range_m: 3.0
+  max_range_m: 50.0
+  ground_clearance_m: 0.3       # ground points dropped: a lidar's rings on flat ground move with it
+  downsampling_m: 0.4
+  max_correspondence_m: 1.5
+  max_iterations: 60
+  consistency_offset_m: 0.75    # GICP from the prediction shifted +-0.75 m along the motion ...
+  consistency_m: 0.05           # ... must end within 5 cm (else the scans do not fix the motion along the road)
+  floor_sigma_m: 0.03           # added to GICP's covariance (fitted by NEES on rural_8003)
+  floor_sigma_deg: 0.15

@@ -27,7 +27,7 @@ from geoloc.estimation.ekf import EkfConfig, EkfEstimator
 from geoloc.estimation.gating import mahalanobis2
 from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
 from geoloc.geometry import with_xy_yaw
-from geoloc.types import ImuSamples, PoseMeasurement
+from geoloc.types import ImuSamples, PoseMeasurement, RelativeMotion
 
 __all__ = ["BatchSmoother", "BatchResult", "Remeasure"]
 
@@ -78,6 +78,7 @@ class BatchSmoother(Estimator):
     """
 
     name = "batch"
+    measures_motion = True
 
     def __init__(
         self,
@@ -109,6 +110,9 @@ class BatchSmoother(Estimator):
         self._measurements: list[PoseMeasurement | None] = [None]
         self._guess: list[NavEstimate] = [state]
         self._causal: list[StateEstimate] = [state.to_state(None, initial.cov_xy_yaw)]
+        self._anchor: int | None = None
+        self._motion: RelativeMotion | None = None
+        self._motions: list[tuple[int, int, RelativeMotion]] = []  # (from epoch, to epoch, motion)
         self._ekf: EkfEstimator | None = None
         if self.cfg.batch.initialization == "gated_ekf":
             self._ekf = EkfEstimator(self.initializer_cfg, self.T_body_imu)
@@ -125,6 +129,18 @@ class BatchSmoother(Estimator):
         self._imu.integrate_to(pim, t_s, consume=False)
         return self._guess[-1].predict(pim, t_s).to_state(None)
 
+    def mark_motion_anchor(self) -> None:
+        self._anchor = len(self._t_s) - 1
+        if self._ekf is not None:
+            self._ekf.mark_motion_anchor()
+
+    def add_motion(self, motion: RelativeMotion) -> None:
+        a = self._anchor
+        if a is not None and abs(self._t_s[a] - motion.t_from_s) <= 1e-6:
+            self._motion = motion
+            if self._ekf is not None:
+                self._ekf.add_motion(motion)
+
     def step(self, t_s: float, measurement: PoseMeasurement | None = None) -> StateEstimate:
         t_s = float(t_s)
         if t_s <= self._t_s[-1]:
@@ -136,6 +152,9 @@ class BatchSmoother(Estimator):
         self._t_s.append(t_s)
         self._pims.append(pim)
         self._measurements.append(measurement)
+        motion, self._motion = self._motion, None
+        if motion is not None and self._anchor is not None and abs(motion.t_to_s - t_s) <= 1e-6:
+            self._motions.append((self._anchor, len(self._t_s) - 1, motion))
         if self._ekf is not None:
             self._guess.append(_snap_to_state(predicted, self._ekf.step(t_s, measurement)))
         else:
@@ -263,6 +282,8 @@ class BatchSmoother(Estimator):
             if m is not None:
                 meas_idx[before + 1] = k  # GraphBuilder.epoch: IMU factor, then the measurement factor
             prev = ref
+        for j, k, motion in self._motions:
+            graph.add(self._builder.motion_factor(j, k, motion))
         return graph, meas_idx
 
     def _gnc(self, graph, values: gtsam.Values, lm_params, meas_idx: dict[int, int]) -> tuple[gtsam.Values, int]:

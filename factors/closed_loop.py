@@ -3,8 +3,9 @@
 - ``imu_only``: the IMU alone (no registration);
 - ``ekf`` and ``isam2``: each runs its own closed loop (:func:`geoloc.tracking.track`): its prediction centres
   the search, its accepted registrations update it; iSAM2 gives two rows, online (causal) and smoothed;
-- ``batch``: batch smoothing of the full drive with the registrations of the loop that held best (fewest losses of
-  track, then most registrations accepted; iSAM2's on a tie): the networks are not run again;
+- ``batch``: batch smoothing of the full drive with the registrations (and lidar odometry) of the loop that held
+  best (fewest losses of track, then most registrations accepted; iSAM2's on a tie): the networks are not run
+  again;
 - ``batch_2nd_pass``: every frame re-registered around the batch trajectory (its marginal covariance plus the
   loop's prior floor, ``TrackingConfig.prior_floor_sigma_m`` and ``_deg``, as the prior), then smoothed again.
 
@@ -151,6 +152,7 @@ def run_closed_loop(
                                    inputs.epochs_t_s, progress)  # fmt: skip
         source_name = _steadiest_loop(loops)
         source = loops[source_name]
+        inputs = replace(inputs, motions=source.motions)  # the lidar odometry of that loop
         first = run_named("batch", replace(inputs, measurements=source.measurements), cfg.estimators["batch"],
                           cfg.metrics, progress)  # fmt: skip
         for r in first:

@@ -7,7 +7,9 @@ Factors:
 - between k-1 and k: ``CombinedImuFactor`` (preintegrated IMU, bias random walk inside);
 - at k: the measurement factor (:mod:`factors.registration`) when there is one, the weak height and attitude
   priors and the optional non-holonomic constraint (:mod:`factors.constraints`; by default a chord factor
-  between k-1 and k).
+  between k-1 and k);
+- between an earlier epoch j and k: a relative motion (lidar odometry) as a ``BetweenFactorPose3`` on ``X(j)``,
+  ``X(k)`` (its covariance over Pose3's tangent, as GTSAM's).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from factors.imu import preintegration_params
 from factors.noise import diagonal_sigmas, pose_information_xy_yaw, xy_yaw_cov_of_pose_cov
 from factors.registration import pose_measurement_factor
 from geoloc.estimation.interface import InitialState, StateEstimate
-from geoloc.types import PoseMeasurement
+from geoloc.types import PoseMeasurement, RelativeMotion
 
 __all__ = ["NavEstimate", "GraphBuilder", "insert_state", "state_from_values", "X", "V", "B"]
 
@@ -131,6 +133,12 @@ class GraphBuilder:
         """The measurement factor on ``X(k)``, with the config's kernel unless ``robust`` is False."""
         mcfg = self.cfg.measurement if robust else self._plain_measurement
         return pose_measurement_factor(X(k), measurement, z_m, mcfg)
+
+    @staticmethod
+    def motion_factor(j: int, k: int, motion: RelativeMotion) -> gtsam.NoiseModelFactor:
+        """The relative motion from epoch ``j`` to ``k`` as a between factor of the body poses."""
+        noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(motion.cov, np.float64))
+        return gtsam.BetweenFactorPose3(X(j), X(k), gtsam.Pose3(np.asarray(motion.T_a_b, np.float64)), noise)
 
     def constraint_factors(
         self, k: int, pim: gtsam.PreintegratedCombinedMeasurements, predicted: NavEstimate, previous: NavEstimate

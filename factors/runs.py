@@ -39,7 +39,7 @@ from geoloc.estimation.validate import ValidationConfig, validate_inputs
 from geoloc.geometry import T_from_xy_yaw
 from geoloc.metrics import MetricsConfig, TrajectoryMetrics, evaluate_trajectory
 from geoloc.tracking import TrackingConfig, load_tracking_config
-from geoloc.types import Drive, ImuSamples, PoseMeasurement, PoseSeries
+from geoloc.types import Drive, ImuSamples, PoseMeasurement, PoseSeries, RelativeMotion
 
 __all__ = [
     "ESTIMATORS",
@@ -340,6 +340,7 @@ class RunInputs:
         held_out_t_s: ground-truth epochs without a measurement, shape (K,); empty when measurements cover all.
         T_body_imu: IMU mounting, shape (4, 4), or None.
         warnings: what input validation reported.
+        motions: relative motions (lidar odometry of a closed loop) for the estimators that take them.
     """
 
     imu: ImuSamples
@@ -351,6 +352,7 @@ class RunInputs:
     held_out_t_s: np.ndarray
     T_body_imu: np.ndarray | None = None
     warnings: tuple[str, ...] = ()
+    motions: tuple[RelativeMotion, ...] = ()
 
 
 def prepare_inputs(
@@ -479,7 +481,7 @@ def run_named(
     est = build_estimator(name, cfg, inputs.T_body_imu)
     t = time.perf_counter()
     causal, final = run_estimator(
-        est, inputs.imu, inputs.measurements, inputs.initial, inputs.t0_s, inputs.epochs_t_s, progress
+        est, inputs.imu, inputs.measurements, inputs.initial, inputs.t0_s, inputs.epochs_t_s, progress, inputs.motions
     )
     runtime = time.perf_counter() - t
     extra = _statistics(name, est)

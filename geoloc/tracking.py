@@ -40,8 +40,9 @@ from geoloc.config import load_config
 from geoloc.estimation.gating import chi2_quantile
 from geoloc.estimation.interface import EstimationError, Estimator, InitialState, Trajectory
 from geoloc.geo import LocalFrame
-from geoloc.geometry import compose_xy_yaw, relative_xy_yaw
-from geoloc.types import Drive, Frame, ImuSamples, PoseMeasurement
+from geoloc.geometry import compose_xy_yaw, inv_T, relative_xy_yaw
+from geoloc.odometry import LidarOdometryConfig, scan_odometry
+from geoloc.types import Drive, Frame, ImuSamples, PoseMeasurement, RelativeMotion
 
 if TYPE_CHECKING:  # geoloc.model imports torch; the configs here load without it (the CLI starts fast)
     from geoloc.model.config import ModelConfig
@@ -112,6 +113,8 @@ class TrackingConfig:
             ``accumulate_s``, what it was trained with; 0: single frames).
         calibration: score volume -> measurement.
         lost: losing and recovering track.
+        odometry: lidar odometry between consecutive registered frames, for estimators that take relative
+            motions (:attr:`~geoloc.estimation.interface.Estimator.measures_motion`).
     """
 
     RANGES: ClassVar[dict[str, str]] = {
@@ -127,6 +130,7 @@ class TrackingConfig:
     accumulate_s: float | None = None
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     lost: LostConfig = field(default_factory=LostConfig)
+    odometry: LidarOdometryConfig = field(default_factory=LidarOdometryConfig)
 
     def prior_floor_cov(self) -> np.ndarray:
         """The floor as an (x_m, y_m, yaw_rad) covariance, shape (3, 3)."""
@@ -193,6 +197,9 @@ class TrackingResult:
         records: every registration attempt, time-ordered.
         events: losses and recoveries.
         wall_s: the whole loop.
+        motions: the relative motions (lidar odometry) the estimator was given.
+        motion_failures: (t_s, why) of every frame whose odometry gave no motion.
+        odometry_s: time spent in lidar odometry (reading the scans included).
     """
 
     causal: Trajectory
@@ -200,6 +207,9 @@ class TrackingResult:
     records: tuple[RegistrationRecord, ...]
     events: tuple[TrackEvent, ...]
     wall_s: float
+    motions: tuple[RelativeMotion, ...] = ()
+    motion_failures: tuple[tuple[float, str], ...] = ()
+    odometry_s: float = 0.0
 
     @property
     def measurements(self) -> tuple[PoseMeasurement, ...]:
@@ -220,6 +230,9 @@ class TrackingResult:
             "recoveries": kinds.count("recovered"),
             "ended_lost": bool(kinds and kinds[-1] == "lost"),
             "seconds_per_registration": float(np.mean([r.elapsed_s for r in self.records])) if status else None,
+            "motions": len(self.motions),
+            "motion_failures": len(self.motion_failures),
+            "seconds_per_odometry": self.odometry_s / max(len(self.motions) + len(self.motion_failures), 1),
         }
 
 
@@ -410,6 +423,11 @@ def track(
     nis: list[tuple[float, int]] = []  # (clipped NIS, measured degrees of freedom) of the recent registrations
     nis_cap = registrar.cfg.calibration.max_mahalanobis_sq
     odometry, growth, last = None, np.zeros((3, 3)), None  # the predicted motion chained between registrations
+    odo_cfg = registrar.cfg.odometry
+    use_odometry = odo_cfg.enabled and estimator.measures_motion and registrar.drive.rig is not None
+    motions: list[RelativeMotion] = []
+    motion_failures: list[tuple[float, str]] = []
+    odometry_s, scan_prev = 0.0, None  # (t_s, points) of the last registered frame's scan
     for t in tqdm(epochs, desc=f"track {estimator.name}", unit="epoch", disable=not progress, leave=False):
         k = int(np.searchsorted(imu.t_s, t, side="right"))
         if k > j:
@@ -463,6 +481,20 @@ def track(
                     nis.clear()
                     events.append(TrackEvent(float(t), "recovered", "registration accepted"))
                     log.info("%s: recovered at t=%.2f s", estimator.name, t)
+        scan = None
+        if frame is not None and use_odometry:
+            t1 = time.perf_counter()
+            scan = _read_points(frame)
+            if scan_prev is not None and scan is not None and last is not None:
+                motion = scan_odometry(scan_prev[1], scan, scan_prev[0], float(t), registrar.drive.rig.T_body_lidar,
+                                       inv_T(last.T_world_body) @ pred.T_world_body, odo_cfg)  # fmt: skip
+                if isinstance(motion, RelativeMotion):
+                    estimator.add_motion(motion)
+                    motions.append(motion)
+                else:
+                    motion_failures.append((float(t), motion))
+                    log.debug("%s: no lidar odometry to t=%.2f s: %s", estimator.name, t, motion)
+            odometry_s += time.perf_counter() - t1
         try:
             state = estimator.step(float(t), m)
         except (RuntimeError, np.linalg.LinAlgError) as e:
@@ -471,10 +503,26 @@ def track(
             raise EstimationError(f"{estimator.name}: non-finite state at the epoch t={t:.3f} s")
         if frame is not None:
             last = state
+            if use_odometry:
+                scan_prev = None if scan is None else (float(t), scan)
+                estimator.mark_motion_anchor()
     return TrackingResult(
         causal=estimator.causal_trajectory(),
         final=estimator.final_trajectory(),
         records=tuple(records),
         events=tuple(events),
         wall_s=time.perf_counter() - t_start,
+        motions=tuple(motions),
+        motion_failures=tuple(motion_failures),
+        odometry_s=odometry_s,
     )
+
+
+def _read_points(frame: Frame) -> np.ndarray | None:
+    """The frame's lidar points (lidar frame, (N, 3)), or None when the scan is missing or unreadable."""
+    if frame.scan_path is None:
+        return None
+    try:
+        return frame.load_scan().points_lidar
+    except (OSError, ValueError, KeyError):
+        return None

@@ -7,6 +7,7 @@ comparison has no single truth value.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,7 @@ __all__ = [
     "ImuSamples",
     "PoseSeries",
     "PoseMeasurement",
+    "RelativeMotion",
     "Frame",
     "Drive",
 ]
@@ -376,6 +378,65 @@ class PoseMeasurement:
 
 
 # ---------------------------------------------------------------- frames and drives
+
+
+@dataclass(frozen=True, eq=False)
+class RelativeMotion:
+    """The body's motion from ``t_from_s`` to ``t_to_s``.
+
+    Attributes:
+        t_from_s: time of the first scan; t_to_s: of the second.
+        T_a_b: the body at ``t_to_s`` in the body frame at ``t_from_s``, shape (4, 4).
+        cov: over the Pose3 tangent (rot_x, rot_y, rot_z, t_x, t_y, t_z) at ``T_a_b``, right perturbation,
+            shape (6, 6).
+        source: free text (``lidar``).
+    """
+
+    t_from_s: float
+    t_to_s: float
+    T_a_b: np.ndarray
+    cov: np.ndarray
+    source: str = "lidar"
+
+    def __post_init__(self):
+        T = np.array(self.T_a_b, np.float64).reshape(4, 4)
+        cov = np.array(self.cov, np.float64).reshape(6, 6)
+        if not (np.isfinite(T).all() and np.isfinite(cov).all()):
+            raise ValueError(f"RelativeMotion {self.t_from_s}->{self.t_to_s}: non-finite values")
+        if not self.t_to_s > self.t_from_s:
+            raise ValueError(f"RelativeMotion: t_to_s {self.t_to_s} is not after t_from_s {self.t_from_s}")
+        if np.any(np.linalg.eigvalsh(0.5 * (cov + cov.T)) <= 0):
+            raise ValueError(f"RelativeMotion {self.t_from_s}->{self.t_to_s}: covariance not positive definite")
+        object.__setattr__(self, "T_a_b", T)
+        object.__setattr__(self, "cov", 0.5 * (cov + cov.T))
+
+    def distance(self) -> tuple[float, float]:
+        """The path length driven (signed: negative when reversing) and its variance, (m, m^2): the chord
+        lengthened to the arc of a constant turn through the yaw change."""
+        t = self.T_a_b[:3, 3]
+        dyaw = math.atan2(self.T_a_b[1, 0], self.T_a_b[0, 0])
+        chord = float(np.hypot(t[0], t[1]))
+        half = 0.5 * abs(dyaw)
+        s = (chord if half < 1e-6 else chord * half / math.sin(half)) * (1.0 if t[0] >= 0 else -1.0)
+        # the chord's direction in frame a, as a perturbation of the translation expressed in frame b's axes
+        u_a = np.array([t[0], t[1], 0.0]) / max(chord, 1e-9)
+        u_b = self.T_a_b[:3, :3].T @ u_a
+        ratio = s / chord if chord > 1e-9 else 1.0
+        var = float(u_b @ self.cov[3:, 3:] @ u_b) * ratio**2
+        return s, var
+
+    def planar(self) -> tuple[np.ndarray, np.ndarray]:
+        """The motion in the plane of frame a: (dx_m, dy_m, dyaw_rad), shape (3,), and its covariance, (3, 3).
+
+        To first order a right perturbation ``d = (d_rot, d_trans)`` moves the translation by ``R_a_b d_trans`` and
+        the heading by ``(R_a_b d_rot)_z``.
+        """
+        R, t = self.T_a_b[:3, :3], self.T_a_b[:3, 3]
+        J = np.zeros((3, 6))
+        J[:2, 3:] = R[:2]
+        J[2, :3] = R[2]
+        z = np.array([t[0], t[1], math.atan2(R[1, 0], R[0, 0])])
+        return z, J @ self.cov @ J.T
 
 
 @dataclass(frozen=True, eq=False)

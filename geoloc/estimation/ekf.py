@@ -27,7 +27,7 @@ import numpy as np
 from geoloc.estimation.gating import chi2_quantile, innovation
 from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
 from geoloc.geometry import T_from_xy_yaw, wrap_angle_rad, yaw_of_R
-from geoloc.types import ImuSamples, PoseMeasurement
+from geoloc.types import ImuSamples, PoseMeasurement, RelativeMotion
 
 __all__ = ["EkfConfig", "EkfEstimator", "ImuOnlyEkf", "ctra_step", "chi2_quantile", "STATE_NAMES"]
 
@@ -205,6 +205,7 @@ class EkfEstimator(Estimator):
     """
 
     name = "ekf"
+    measures_motion = True
 
     def __init__(self, cfg: EkfConfig | None = None, T_body_imu: np.ndarray | None = None):
         self.cfg = cfg or EkfConfig()
@@ -254,6 +255,13 @@ class EkfEstimator(Estimator):
         self.stats = {"imu_samples": 0, "updates": 0, "rejected": 0, "resets": 0, "gaps": 0}
         self.rejected_t_s: list[float] = []  # measurements the gate rejected
         self.nis: list[float] = []
+        # relative motions: the pose (x, y, yaw) cloned at the anchor epoch and its cross-covariances (stochastic
+        # cloning), and the motion to apply in the next step
+        self._clone: np.ndarray | None = None
+        self._P_xc = np.zeros((_N, 3))
+        self._P_cc = np.zeros((3, 3))
+        self._motion: RelativeMotion | None = None
+        self.stats.update(motions=0, motions_rejected=0)
         self._initialized = True
 
     def add_imu(self, samples: ImuSamples) -> None:
@@ -276,18 +284,39 @@ class EkfEstimator(Estimator):
 
     def predict(self, t_s: float) -> StateEstimate:
         self._require_init()
-        x, P, _, _ = self._propagate(float(t_s))
+        x, P, _, _, _ = self._propagate(float(t_s))
         return self._estimate(float(t_s), x, P)
+
+    def mark_motion_anchor(self) -> None:
+        """Clones the current pose: the next relative motion (:meth:`add_motion`) starts at this epoch."""
+        self._require_init()
+        self._clone = self._x[:3].copy()
+        self._t_clone = self._t
+        self._P_xc = self._P[:, :3].copy()
+        self._P_cc = self._P[:3, :3].copy()
+
+    def add_motion(self, motion: RelativeMotion) -> None:
+        """A relative motion from the anchor epoch to the next :meth:`step`'s, applied in that step (before its
+        pose measurement); ignored without an anchor at its start."""
+        self._require_init()
+        if self._clone is not None and abs(self._t_clone - motion.t_from_s) <= 1e-6:
+            self._motion = motion
 
     def step(self, t_s: float, measurement: PoseMeasurement | None = None) -> StateEstimate:
         self._require_init()
         t_s = float(t_s)
-        self._x, self._P, n_used, n_gaps = self._propagate(t_s)
+        self._x, self._P, n_used, n_gaps, Phi = self._propagate(t_s, self._clone is not None)
+        if self._clone is not None:
+            self._P_xc = Phi @ self._P_xc
         self.stats["gaps"] += n_gaps
         if n_used:
             self._u, self._t_u = tuple(self._buf_u[n_used - 1]), float(self._buf_t[n_used - 1])
         self._buf_t, self._buf_u = self._buf_t[n_used:], self._buf_u[n_used:]
         self._t = t_s
+        if self._motion is not None:  # epochs between the anchor and the motion's end keep the clone
+            if abs(self._motion.t_to_s - t_s) <= 1e-6:
+                self._update_motion(self._motion)
+            self._motion, self._clone = None, None
         if measurement is not None:
             self._update(measurement)
         est = self._estimate(t_s, self._x, self._P)
@@ -313,14 +342,17 @@ class EkfEstimator(Estimator):
         """The current state covariance (copy), shape (6, 6)."""
         return self._P.copy()
 
-    def _propagate(self, t_s: float) -> tuple[np.ndarray, np.ndarray, int, int]:
+    def _propagate(
+        self, t_s: float, transition: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, int, int, np.ndarray | None]:
         """State and covariance at ``t_s`` from the buffered IMU, nothing changed.
 
         Each sample's input is held (zero-order hold) until the next sample, but for at most ``max_gap_s``
         after its time; beyond that the interval is bridged (zero inputs, gap noise densities).
 
         Returns:
-            state, covariance, number of buffered samples used, number of gaps that began.
+            state, covariance, number of buffered samples used, number of gaps that began, and (with
+            ``transition``) the state transition over the whole interval, (6, 6), else None.
         """
         if t_s < self._t - 1e-9:
             raise ValueError(f"{self.name}: time {t_s:.6f} s is before the filter's time {self._t:.6f} s")
@@ -349,7 +381,7 @@ class EkfEstimator(Estimator):
         use = dt > 0
         dt, uu, gap = dt[use], uu[use], gap[use]
         if len(dt) == 0:
-            return x, P, n, 0
+            return x, P, n, 0, np.eye(_N) if transition else None
         states, F, G = ctra_step(x, uu[:, 0], uu[:, 1], dt)
         q_in = np.where(gap[:, None], self._q_gap[None, :], self._q_input[None, :]) / dt[:, None]
         Q = np.einsum("kim,km,kjm->kij", G, q_in, G)
@@ -357,10 +389,15 @@ class EkfEstimator(Estimator):
         Ft = F.transpose(0, 2, 1)
         for k in range(len(dt)):
             P = F[k] @ P @ Ft[k] + Q[k]
+        Phi = None
+        if transition:
+            Phi = np.eye(_N)
+            for k in range(len(dt)):
+                Phi = F[k] @ Phi
         x = states[-1].copy()
         if not self.cfg.allow_reverse and x[3] < 0.0 and P[3, 3] < 1.0:
             x[3] = 0.0  # state projection onto v >= 0 (covariance kept), once the speed is known to 1 m/s
-        return x, 0.5 * (P + P.T), n, n_gaps
+        return x, 0.5 * (P + P.T), n, n_gaps, Phi
 
     def _update(self, m: PoseMeasurement) -> None:
         d = 3 if m.has_yaw else 2
@@ -386,6 +423,37 @@ class EkfEstimator(Estimator):
         self._P = IKH @ P @ IKH.T + K @ m.cov @ K.T  # Joseph form
         self.stats["updates"] += 1
 
+    def _update_motion(self, motion: RelativeMotion) -> None:
+        """The relative pose from the cloned pose c to the current one, ``h = (Rot(-c_yaw) (p - c_p), yaw -
+        c_yaw)``, as a joint update of the state and the clone (docs/ekf.md, "Relative motion")."""
+        z, R = motion.planar()
+        c, x = self._clone, self._x
+        cs, sn = math.cos(c[2]), math.sin(c[2])
+        d = x[:2] - c[:2]
+        Rt = np.array([[cs, sn], [-sn, cs]])  # Rot(-c_yaw)
+        h = np.array([*(Rt @ d), x[2] - c[2]])
+        H = np.zeros((3, _N + 3))
+        H[:2, :2], H[2, 2] = Rt, 1.0
+        H[:2, _N : _N + 2], H[2, _N + 2] = -Rt, -1.0
+        H[:2, _N + 2] = np.array([[-sn, cs], [-cs, -sn]]) @ d
+        P = np.block([[self._P, self._P_xc], [self._P_xc.T, self._P_cc]])
+        y = z - h
+        y[2] = wrap_angle_rad(y[2])
+        S = H @ P @ H.T + R
+        S_inv = np.linalg.inv(S)
+        d2 = float(y @ S_inv @ y)
+        if self.cfg.gate and d2 > self._gate[3]:
+            self.stats["motions_rejected"] += 1
+            log.debug("%s: relative motion to t=%.3f s rejected (Mahalanobis^2 %.1f)", self.name, motion.t_to_s, d2)
+            return
+        K = P @ H.T @ S_inv
+        IKH = np.eye(_N + 3) - K @ H
+        P = IKH @ P @ IKH.T + K @ R @ K.T  # Joseph form
+        self._x = x + (K @ y)[:_N]
+        self._x[2] = wrap_angle_rad(self._x[2])
+        self._P = 0.5 * (P[:_N, :_N] + P[:_N, :_N].T)
+        self.stats["motions"] += 1
+
     def _reset_to(self, m: PoseMeasurement) -> None:
         """Re-initialises position (and yaw) from a measurement; speed, biases and their covariance kept."""
         d = 3 if m.has_yaw else 2
@@ -403,6 +471,7 @@ class EkfEstimator(Estimator):
         self._P[:d, :] = 0.0
         self._P[:, :d] = 0.0
         self._P[:d, :d] = m.cov
+        self._clone = None  # the anchor's cross-covariances no longer hold
         self._t_accepted = m.t_s
         self.stats["resets"] += 1
 

@@ -7,6 +7,8 @@ and any other time such as ground-truth frames or held-out epochs). Between epoc
     est.add_imu(samples)                   # IMU samples, any chunking, time-ordered
     state = est.predict(t_s)               # IMU-propagated state at t_s, nothing changed (centres a search)
     state = est.step(t_s, measurement)     # new epoch at t_s, measurement optional; returns the causal state
+    est.mark_motion_anchor()               # (measures_motion) a relative motion may start at this epoch ...
+    est.add_motion(motion)                 # ... and end at the next step's epoch (lidar odometry)
     traj = est.causal_trajectory()         # what was known at each epoch when it happened
     traj = est.final_trajectory()          # smoothed over all epochs (== causal for filters)
 
@@ -18,11 +20,12 @@ from __future__ import annotations
 import abc
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from geoloc.geometry import xy_yaw_of_T
-from geoloc.types import ImuSamples, PoseMeasurement
+from geoloc.types import ImuSamples, PoseMeasurement, RelativeMotion
 
 __all__ = [
     "InitialState",
@@ -115,6 +118,8 @@ class Estimator(abc.ABC):
 
     #: short name used in outputs (``ekf``, ``isam2``, ``batch``, ``imu_only``)
     name: str = "estimator"
+    #: takes relative motions between epochs (:meth:`mark_motion_anchor`, :meth:`add_motion`)
+    measures_motion: ClassVar[bool] = False
 
     @abc.abstractmethod
     def initialize(self, t0_s: float, initial: InitialState) -> None: ...
@@ -135,6 +140,15 @@ class Estimator(abc.ABC):
         """The final estimate over all epochs; filters return the causal trajectory."""
         return self.causal_trajectory()
 
+    def mark_motion_anchor(self) -> None:
+        """The epoch just stepped is where the next relative motion (:meth:`add_motion`) starts."""
+        raise NotImplementedError(f"{self.name} does not take relative motions (measures_motion is False)")
+
+    def add_motion(self, motion: RelativeMotion) -> None:
+        """The body's motion from the anchor epoch to the next :meth:`step`'s epoch, used in that step; dropped
+        when the estimator restarted in between (its anchor is gone)."""
+        raise NotImplementedError(f"{self.name} does not take relative motions (measures_motion is False)")
+
 
 def epoch_times(measurements: Sequence[PoseMeasurement], extra_t_s: np.ndarray | None = None) -> np.ndarray:
     """Sorted unique epoch times: every measurement time plus ``extra_t_s`` (e.g. evaluation times)."""
@@ -152,11 +166,14 @@ def run_estimator(
     t0_s: float,
     extra_epochs_t_s: np.ndarray | None = None,
     progress: bool = False,
+    motions: Sequence[RelativeMotion] = (),
 ) -> tuple[Trajectory, Trajectory]:
     """Feeds IMU and measurements to ``estimator`` in time order.
 
-    Epochs are every measurement time and every ``extra_epochs_t_s`` after ``t0_s``; IMU samples are handed
-    over up to each epoch before it is stepped, so the estimator is causal by construction.
+    Epochs are every measurement time, every relative motion's start and end (when the estimator takes them) and
+    every ``extra_epochs_t_s`` after ``t0_s``; IMU samples are handed over up to each epoch before it is stepped,
+    so the estimator is causal by construction. A motion's anchor is marked after the step at its start and the
+    motion is added before the step at its end.
 
     Returns:
         (causal trajectory, final trajectory).
@@ -170,9 +187,17 @@ def run_estimator(
     by_time: dict[float, PoseMeasurement] = {}
     for m in measurements:
         by_time[float(m.t_s)] = m
-    epochs = epoch_times(measurements, extra_epochs_t_s)
+    motions = [mo for mo in motions if mo.t_from_s >= t0_s] if motions and estimator.measures_motion else []
+    starts = {float(mo.t_from_s) for mo in motions}
+    ends = {float(mo.t_to_s): mo for mo in motions}
+    extra = [np.asarray(extra_epochs_t_s, np.float64)] if extra_epochs_t_s is not None else []
+    if motions:
+        extra.append(np.array(sorted(starts | set(ends)), np.float64))
+    epochs = epoch_times(measurements, np.concatenate(extra) if extra else None)
     epochs = epochs[epochs > t0_s]
     estimator.initialize(t0_s, initial)
+    if float(t0_s) in starts:
+        estimator.mark_motion_anchor()
     j = int(np.searchsorted(imu.t_s, t0_s, side="left"))
     last_m: PoseMeasurement | None = None
     for t in tqdm(epochs, desc=estimator.name, unit="epoch", disable=not progress, leave=False):
@@ -182,7 +207,11 @@ def run_estimator(
             if k > j:
                 estimator.add_imu(imu.rows(j, k))
                 j = k
+            if float(t) in ends:
+                estimator.add_motion(ends[float(t)])
             state = estimator.step(float(t), m)
+            if float(t) in starts:
+                estimator.mark_motion_anchor()
         except (RuntimeError, np.linalg.LinAlgError) as e:  # GTSAM's solver errors are RuntimeErrors
             raise EstimationError(_failure(estimator.name, float(t), imu, j, last_m, _first_line(e))) from e
         last_m = m if m is not None else last_m
