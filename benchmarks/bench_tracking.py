@@ -1,17 +1,20 @@
 """Geo-tracking on held-out synthetic drives, end to end: every estimator in the closed loop with the shipped model.
 
-Six towns never used in training, validation or the registration benchmarks (seeds 6001-6006, two per style),
-3 minutes of driving each, one rendered and registered frame a second. Per drive and on average: APE mean, RMSE
-and max, mean yaw error, tracked (never off by more than the metrics' threshold for long) or lost, and then
-recovered (back within the threshold to the end), for IMU-only, the EKF (the paper's baseline), online and
-smoothed iSAM2, batch and batch after the second pass; the losses and recoveries the loops counted themselves;
-the registration rate and the time per registered frame (does the loop keep up with real time?).
+Twelve towns never used in training, validation, tuning or the other benchmarks (seeds 6201-6212, four per
+style), 3 minutes of driving each, one rendered and registered frame a second, and rural_6103, a known hard case
+(a long straight road between uniform fields). Per drive, per style and on average: APE mean, RMSE and max, mean
+yaw error, tracked (never off by more than the metrics' threshold for long) or lost, and then recovered (back
+within the threshold to the end), for IMU-only, the EKF (the paper's baseline), online and smoothed iSAM2, batch
+and batch after the second pass; the losses and recoveries the loops counted themselves; the lidar odometry's
+motions; the calibrated registrations' coverage (the share of accepted registrations whose position error lies
+inside their 2-sigma ellipse, in the directions they measure) per style; the registration rate and the time per
+registered frame (does the loop keep up with real time?).
 
-Goals (issue 9): every drive tracked by every estimator but IMU-only; EKF mean APE <= 1.0 m; batch at least 25 %
-below the EKF and at most 0.6 m; online iSAM2 at most the EKF; IMU-only over 50 m (mean over drives). Exits 1
-when one is missed. Default configuration throughout (configs/, the shipped model).
+Goals (issue 20), with the default configuration (configs/, the shipped model): no drive lost by the EKF, online
+iSAM2, smoothed iSAM2 or batch; per style, mean APE of the EKF <= 0.6 m, of online iSAM2 <= the EKF's, of batch
+<= 0.3 m; per style, the registrations' 2-sigma coverage within [80, 95] %. Exits 1 when one is missed.
 
-    python benchmarks/bench_tracking.py [--drives 6001:urban,...] [--duration-s 180] [--work runs/bench_tracking]
+    python benchmarks/bench_tracking.py [--drives 6201:urban,...] [--duration-s 180] [--work runs/bench_tracking]
 """
 
 from __future__ import annotations
@@ -29,13 +32,38 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from factors.closed_loop import CLOSED_LOOP_ROWS, run_closed_loop  # noqa: E402
 from factors.runs import ESTIMATORS, load_run_configs  # noqa: E402
 from geoloc.aerial import TileSource  # noqa: E402
+from geoloc.calibration import calibration_quality  # noqa: E402
+from geoloc.geometry import wrap_angle_rad  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.io.drive import open_drive  # noqa: E402
 from geoloc.model.registration import load_model  # noqa: E402
 from geoloc.sim.drive import load_simulation_config, simulate_drive  # noqa: E402
 
-DRIVES = "6001:urban,6002:suburban,6003:rural,6004:urban,6005:suburban,6006:rural"
+STYLES = ("urban", "suburban", "rural")
+DRIVES = ",".join(f"{6201 + i}:{STYLES[i % 3]}" for i in range(12)) + ",6103:rural"
+GOAL_ROWS = ("ekf", "isam2_online", "isam2_smoothed", "batch")
 KEYS = ("ape_mean_m", "ape_rmse_m", "ape_max_m", "yaw_mean_deg", "tracked")
+
+
+def registration_errors(drive, records) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The accepted registrations' errors (x_m, y_m, yaw_rad), covariances and measured degrees of freedom
+    (position, all): (N, 3), (N, 3, 3), (N,), (N,)."""
+    gt = drive.ground_truth
+    e, C, k_xy, k = [], [], [], []
+    for r in records:
+        c = r.calibrated
+        if r.status != "accepted" or c is None:
+            continue
+        i = gt.index_at(r.t_s, 0.05)
+        if i is None:
+            continue
+        d = np.asarray(c.xy_yaw) - gt.xy_yaw[i]
+        d[2] = wrap_angle_rad(d[2])
+        e.append(d)
+        C.append(c.cov)
+        k_xy.append(2 if c.position_measured else 1)
+        k.append(max(1, 3 - c.unmeasured))
+    return np.array(e).reshape(-1, 3), np.array(C).reshape(-1, 3, 3), np.array(k_xy, int), np.array(k, int)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,7 +108,10 @@ def main(argv: list[str] | None = None) -> int:
             rows[r.label]["runtime_s"] = r.runtime_s
         loops = {n: loop.counts() for n, loop in res.loops.items()}
         n_frames = len(res.loops["isam2"].records)
+        reg = [registration_errors(drive, loop.records) for loop in res.loops.values()]
         per_drive[name] = {
+            "style": style,
+            "registration_errors": [np.concatenate([x[j] for x in reg]).tolist() for j in range(4)],
             "rows": rows,
             "loops": loops,
             "events": {n: [e.__dict__ for e in loop.events] for n, loop in res.loops.items()},
@@ -95,6 +126,13 @@ def main(argv: list[str] | None = None) -> int:
 
     mean = {row: {k: float(np.mean([d["rows"][row][k] for d in per_drive.values()])) for k in KEYS[:4]}
             for row in CLOSED_LOOP_ROWS}  # fmt: skip
+    styles = [st for st in STYLES if any(d["style"] == st for d in per_drive.values())]
+    by_style, coverage = {}, {}
+    for st in styles:
+        ds = [d for d in per_drive.values() if d["style"] == st]
+        by_style[st] = {row: float(np.mean([d["rows"][row]["ape_mean_m"] for d in ds])) for row in CLOSED_LOOP_ROWS}
+        e, C, k_xy, k = (np.concatenate([np.asarray(d["registration_errors"][j]) for d in ds]) for j in range(4))
+        coverage[st] = calibration_quality(e.reshape(-1, 3), C.reshape(-1, 3, 3), k_xy.astype(int), k.astype(int))
     for row in CLOSED_LOOP_ROWS:
         mean[row]["tracked_drives"] = sum(d["rows"][row]["tracked"] for d in per_drive.values())
         mean[row]["recovered_drives"] = sum(d["rows"][row]["recovered"] for d in per_drive.values())
@@ -111,26 +149,37 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'RMSE (mean)':16s} " + " ".join(f"{mean[r]['ape_rmse_m']:14.2f} " for r in CLOSED_LOOP_ROWS))
     print(f"{'max (mean)':16s} " + " ".join(f"{mean[r]['ape_max_m']:14.2f} " for r in CLOSED_LOOP_ROWS))
     print(f"{'yaw deg (mean)':16s} " + " ".join(f"{mean[r]['yaw_mean_deg']:14.2f} " for r in CLOSED_LOOP_ROWS))
+    for st in styles:
+        print(f"{'mean ' + st:16s} " + " ".join(f"{by_style[st][r]:14.2f} " for r in CLOSED_LOOP_ROWS))
+    for st in styles:
+        c = coverage[st]
+        if c.get("frames"):
+            print(f"registrations, {st}: {c['frames']} accepted, inside 1/2/3 sigma {100 * c['inside_1sigma']:.0f} / "
+                  f"{100 * c['inside_2sigma']:.0f} / {100 * c['inside_3sigma']:.0f} %, NEES median "
+                  f"{c['nees_median']:.2f}")  # fmt: skip
     for loop in ("ekf", "isam2"):
         c = [d["loops"][loop] for d in per_drive.values()]
         print(f"{loop} loop: {sum(x['losses'] for x in c)} losses, {sum(x['recoveries'] for x in c)} recoveries, "
               f"{sum(x['wide'] for x in c)} wide searches, {sum(x['rejected'] for x in c)} of "
-              f"{sum(x['registrations'] for x in c)} registrations rejected")  # fmt: skip
+              f"{sum(x['registrations'] for x in c)} registrations rejected; lidar odometry "
+              f"{sum(x['motions'] for x in c)} motions, {sum(x['motion_failures'] for x in c)} frames without, "
+              f"{1e3 * float(np.mean([x['seconds_per_odometry'] for x in c])):.0f} ms each")  # fmt: skip
     spf = float(np.mean([d["seconds_per_registered_frame"] for d in per_drive.values()]))
     print(f"time per registered frame: {spf:.2f} s (1 Hz registration keeps up with real time: {spf <= 1.0})")
 
     n = len(per_drive)
-    e, b, o = (mean[r]["ape_mean_m"] for r in ("ekf", "batch", "isam2_online"))
     checks = {
-        "every drive tracked by every estimator but IMU-only": all(
-            mean[r]["tracked_drives"] == n for r in CLOSED_LOOP_ROWS if r != "imu_only"
+        "no drive lost by the EKF, online or smoothed iSAM2, batch": all(
+            mean[r]["tracked_drives"] == n for r in GOAL_ROWS
         ),
-        "EKF mean APE <= 1.0 m": e <= 1.0,
-        "batch <= 0.75 x EKF": b <= 0.75 * e,
-        "batch <= 0.6 m": b <= 0.6,
-        "online iSAM2 <= EKF": o <= e,
-        "IMU-only > 50 m": mean["imu_only"]["ape_mean_m"] > 50.0,
     }
+    for st in styles:
+        b = by_style[st]
+        checks[f"{st}: EKF mean APE <= 0.6 m"] = b["ekf"] <= 0.6
+        checks[f"{st}: online iSAM2 <= EKF"] = b["isam2_online"] <= b["ekf"]
+        checks[f"{st}: batch <= 0.3 m"] = b["batch"] <= 0.3
+        cov2 = coverage[st].get("inside_2sigma", float("nan"))
+        checks[f"{st}: registrations' 2-sigma coverage in [80, 95] %"] = bool(0.80 <= cov2 <= 0.95)
     # the orderings are checked on the mean over the drives; per drive they say how close each one is
     orderings = {}
     for a, b in (("isam2_online", "ekf"), ("batch", "ekf"), ("batch", "isam2_online")):
@@ -147,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "bench_tracking",
         "drives": per_drive,
         "mean": mean,
+        "mean_by_style": by_style,
+        "registration_coverage_by_style": coverage,
         "duration_s": args.duration_s,
         "model_info": info,
         "tracking": asdict(cfg.tracking),

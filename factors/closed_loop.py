@@ -47,9 +47,16 @@ from geoloc.tracking import (
     registration_frames,
     track,
 )
-from geoloc.types import Drive
+from geoloc.types import Drive, RelativeMotion
 
-__all__ = ["ClosedLoopResult", "run_closed_loop", "reregister", "write_registrations", "CLOSED_LOOP_ROWS"]
+__all__ = [
+    "ClosedLoopResult",
+    "run_closed_loop",
+    "reregister",
+    "write_registrations",
+    "write_motions",
+    "CLOSED_LOOP_ROWS",
+]
 
 log = logging.getLogger(__name__)
 
@@ -202,3 +209,18 @@ def write_registrations(out_dir: str | Path, name: str, records: Sequence[Regist
     write_text_atomic(out / f"registrations_{name}.csv", "\n".join(lines) + "\n")
     meas = [m for m in (r.measurement for r in records) if m is not None]
     write_measurements_csv(out / f"measurements_{name}.csv", meas)
+
+
+MOTION_COLUMNS = ("t_from_s", "t_to_s", "dx_m", "dy_m", "dyaw_rad", "sigma_dx_m", "sigma_dy_m", "sigma_dyaw_rad")
+
+
+def write_motions(out_dir: str | Path, name: str, motions: Sequence[RelativeMotion]) -> None:
+    """Writes ``OUT/odometry_<name>.csv``: every relative motion (lidar odometry) a loop gave its estimator, in the
+    plane of the earlier frame's body (``RelativeMotion.planar``) with its 1-sigma uncertainties, atomically."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [",".join(MOTION_COLUMNS)]
+    for m in motions:
+        z, R = m.planar()
+        lines.append(",".join(repr(float(v)) for v in (m.t_from_s, m.t_to_s, *z, *np.sqrt(np.diag(R)))))
+    write_text_atomic(out / f"odometry_{name}.csv", "\n".join(lines) + "\n")

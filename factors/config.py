@@ -108,6 +108,22 @@ class MeasurementFactorConfig:
 
 
 @dataclass
+class MotionFactorConfig:
+    """The relative-motion (lidar odometry) factor.
+
+    Attributes:
+        robust: ``none``, ``huber`` or ``cauchy`` around the motion's Gaussian: a scan pair that both GICP starts
+            matched wrongly (a moving vehicle, a repeated facade) is down-weighted, as the EKF's gate rejects it.
+        robust_k: the M-estimator's threshold in whitened units (sigmas).
+    """
+
+    RANGES: ClassVar[dict[str, str]] = {"robust_k": ">0"}
+
+    robust: str = "huber"
+    robust_k: float = 3.0
+
+
+@dataclass
 class ConstraintConfig:
     """Weak constraints for what a 2-D measurement does not observe, and the optional non-holonomic constraint.
 
@@ -145,6 +161,7 @@ class GraphConfig:
     imu: ImuPreintegrationConfig = field(default_factory=ImuPreintegrationConfig)
     prior: InitialPriorConfig = field(default_factory=InitialPriorConfig)
     measurement: MeasurementFactorConfig = field(default_factory=MeasurementFactorConfig)
+    motion: MotionFactorConfig = field(default_factory=MotionFactorConfig)
     constraints: ConstraintConfig = field(default_factory=ConstraintConfig)
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from factors.closed_loop import run_closed_loop, write_registrations
+from factors.closed_loop import run_closed_loop, write_motions, write_registrations
 from factors.runs import ESTIMATORS, format_table, load_run_configs, write_outputs
 from geoloc.tracking import FrameRegistrar
 
@@ -116,6 +116,7 @@ def run_demo(
                "duration_s": duration_s, "model_info": info, "registration": "loop"}  # fmt: skip
     for name, loop in res.loops.items():
         write_registrations(out / "registrations", name, loop.records)
+        write_motions(out / "registrations", name, loop.motions)
     write_registrations(out / "registrations", "batch_2nd_pass", res.second_pass)
     result = write_outputs(out, res.runs, res.inputs, "comparison.json", context)
     draw_on_aerial(drive, tiles, res.runs, out / "aerial.png")

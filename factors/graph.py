@@ -23,7 +23,7 @@ from gtsam.symbol_shorthand import B, V, X
 from factors.config import GraphConfig
 from factors.constraints import attitude_prior, height_prior, nonholonomic_chord, nonholonomic_prior
 from factors.imu import preintegration_params
-from factors.noise import diagonal_sigmas, pose_information_xy_yaw, xy_yaw_cov_of_pose_cov
+from factors.noise import diagonal_sigmas, pose_information_xy_yaw, robustify, xy_yaw_cov_of_pose_cov
 from factors.registration import pose_measurement_factor
 from geoloc.estimation.interface import InitialState, StateEstimate
 from geoloc.types import PoseMeasurement, RelativeMotion
@@ -134,10 +134,12 @@ class GraphBuilder:
         mcfg = self.cfg.measurement if robust else self._plain_measurement
         return pose_measurement_factor(X(k), measurement, z_m, mcfg)
 
-    @staticmethod
-    def motion_factor(j: int, k: int, motion: RelativeMotion) -> gtsam.NoiseModelFactor:
-        """The relative motion from epoch ``j`` to ``k`` as a between factor of the body poses."""
-        noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(motion.cov, np.float64))
+    def motion_factor(self, j: int, k: int, motion: RelativeMotion) -> gtsam.NoiseModelFactor:
+        """The relative motion from epoch ``j`` to ``k`` as a between factor of the body poses (the config's
+        kernel around its covariance)."""
+        c = self.cfg.motion
+        gaussian = gtsam.noiseModel.Gaussian.Covariance(np.asarray(motion.cov, np.float64))
+        noise = robustify(gaussian, c.robust, c.robust_k)
         return gtsam.BetweenFactorPose3(X(j), X(k), gtsam.Pose3(np.asarray(motion.T_a_b, np.float64)), noise)
 
     def constraint_factors(

@@ -2,15 +2,22 @@
 
 The closed loop aids its estimator with it where the aerial registrations cannot see: along a uniform road a frame
 measures the position across the road only, and the estimator's along-road position then rests on its speed,
-which the IMU alone lets drift (its accelerometer bias integrates twice). Consecutive lidar scans see the same
-ground, kerbs and field edges, so their relative pose pins the speed to centimetres per second.
+which the IMU alone lets drift (its accelerometer bias integrates twice). Where consecutive lidar scans see
+structure above the ground (posts, hedges, trees, buildings), their relative pose pins the speed to centimetres
+per second; where they see none (an open field), there is no motion to give.
 
 The relative pose ``T_a_b`` is the body at scan b in the body frame at scan a. Its covariance is over GTSAM's
 Pose3 tangent ``(rot_x, rot_y, rot_z, t_x, t_y, t_z)`` at ``T_a_b`` (a right perturbation, ``T_a_b @ Exp(d)``),
 so it becomes a ``gtsam.BetweenFactorPose3`` as it is. small_gicp's Gauss-Newton Hessian ``H`` is over the same
-tangent (it perturbs the source scan on the right, rotation first), so ``cov = inflation * H^-1 + floor``: ``H``
-says which directions the scene constrains (a straight road between flat fields leaves along-road translation
-weak), the inflation and the floor are fitted in ``benchmarks/bench_odometry.py``.
+tangent of the lidar (it perturbs the source scan on the right, rotation first), moved to the body by the adjoint:
+``cov = Ad (inflation * H^-1) Ad^T + floor``.
+
+What the measurements on simulated rural drives showed (``benchmarks/bench_odometry.py``): ``H`` does not flag
+the weak direction. Along a road between flat fields GICP may slide by up to 2 m while ``H`` states 2.5 cm; the
+lidar's rings on flat ground move with the sensor and pull towards no motion. So the ground is removed
+(``ground_clearance_m``), both scans are de-skewed by the predicted motion, and GICP runs from two starts
+``consistency_offset_m`` behind and ahead of the prediction: a motion is given only when both end within
+``consistency_m`` of each other, and its covariance is then ``H``'s plus a floor fitted by NEES.
 """
 
 from __future__ import annotations

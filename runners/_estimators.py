@@ -128,7 +128,7 @@ def run_command(args, cfg: RunConfigs, command: str, json_name: str) -> int:
         if mode == "cached":
             context["registrations"] = str(args.registrations)
         if mode == "loop":
-            from factors.closed_loop import run_closed_loop, write_registrations
+            from factors.closed_loop import run_closed_loop, write_motions, write_registrations
             from geoloc.aerial import TileSource
             from geoloc.model.registration import load_model
 
@@ -141,6 +141,7 @@ def run_command(args, cfg: RunConfigs, command: str, json_name: str) -> int:
             inputs, runs = res.inputs, list(res.runs)
             for name, loop in res.loops.items():
                 write_registrations(folder.staging / "registrations", name, loop.records)
+                write_motions(folder.staging / "registrations", name, loop.motions)
             if res.second_pass:
                 write_registrations(folder.staging / "registrations", "batch_2nd_pass", res.second_pass)
             context.update({"model": args.model or "shipped", "method": args.method, "model_info": info})

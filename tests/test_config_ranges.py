@@ -19,6 +19,7 @@ from factors.config import (
     Isam2Config,
     Isam2EstimatorConfig,
     MeasurementFactorConfig,
+    MotionFactorConfig,
 )
 from factors.runs import ESTIMATORS, load_estimator_config, load_run_configs
 from geoloc.calibration import CalibrationConfig
@@ -27,6 +28,7 @@ from geoloc.estimation.ekf import EkfConfig
 from geoloc.io.dataset_config import DatasetConfig, load_dataset_config
 from geoloc.metrics import MetricsConfig
 from geoloc.model.config import ModelConfig
+from geoloc.odometry import LidarOdometryConfig
 from geoloc.sim.drive import AerialConfig, SimulationConfig, load_simulation_config
 from geoloc.sim.imu import ImuNoiseConfig
 from geoloc.sim.motion import SpeedProfileConfig
@@ -207,6 +209,7 @@ SCHEMAS = [
     ImuPreintegrationConfig,
     InitialPriorConfig,
     MeasurementFactorConfig,
+    MotionFactorConfig,
     ConstraintConfig,
     GraphConfig,
     Isam2Config,
@@ -232,6 +235,7 @@ SCHEMAS = [
     TrainConfig,
     ModelConfig,
     DatasetConfig,
+    LidarOdometryConfig,
 ]
 
 
@@ -276,6 +280,8 @@ BAD = [
     (TrainConfig, "augment.colour_jitter=-0.2", None),
     (ModelConfig, "voxel_m=-0.35", None),
     (DatasetConfig, "gps_sigma_m=-1", "datasets/gtsam_kitti.yaml"),
+    (MotionFactorConfig, "robust_k=0", None),
+    (LidarOdometryConfig, "min_inlier_fraction=1.5", None),
 ]
 
 

@@ -124,7 +124,7 @@ def test_closed_loop_every_estimator(sim_root, model, tmp_path):
     """factors.closed_loop on the drive: IMU-only, the EKF and iSAM2 loops, batch on the steadier loop's
     registrations and the second pass; every registered estimator within a metre, and the registrations written and
     read back."""
-    from factors.closed_loop import CLOSED_LOOP_ROWS, run_closed_loop, write_registrations
+    from factors.closed_loop import CLOSED_LOOP_ROWS, run_closed_loop, write_motions, write_registrations
     from factors.runs import ESTIMATORS, load_run_configs
     from geoloc.io.generic_csv import read_measurements_csv
 
@@ -143,6 +143,12 @@ def test_closed_loop_every_estimator(sim_root, model, tmp_path):
     assert len(back) == len(res.loops["isam2"].measurements)
     lines = (tmp_path / "registrations_isam2.csv").read_text().splitlines()
     assert len(lines) == 1 + len(res.loops["isam2"].records) and lines[0].startswith("frame,t_s,status")
+    # lidar odometry between the registered frames of a suburban town: most pairs give a motion, and batch got them
+    loop = res.loops["isam2"]
+    assert len(loop.motions) >= 0.5 * (len(loop.records) - 1), loop.motion_failures
+    write_motions(tmp_path, "isam2", loop.motions)
+    rows_m = (tmp_path / "odometry_isam2.csv").read_text().splitlines()
+    assert len(rows_m) == 1 + len(loop.motions) and rows_m[0].startswith("t_from_s,t_to_s,dx_m")
     # a smoother rerun on the written registrations (no networks) gives the loop's batch again
     import json
 

@@ -24,6 +24,9 @@ measurement:
   robust_k: 3.0                     # kernel threshold, sigmas of the whitened (x, y, yaw) error
   loose_sigma: 1000.0               # roll, pitch (rad) and z (m) of the registration factor
   cov_scale: 1.0
+motion:                             # relative motions (lidar odometry of the closed loop)
+  robust: huber                     # none | huber | cauchy: a scan pair matched wrongly is down-weighted
+  robust_k: 3.0
 constraints:
   z_sigma_m: 5.0                    # weak height prior around the initial height (0: off)
   roll_pitch_sigma_rad: 0.1         # weak attitude prior, body z near world up (0: off)
