@@ -1,8 +1,8 @@
 # Registration scores to measurements (schema: geoloc.calibration.CalibrationConfig; paper III-F).
 # sharpness and cov_scale are fitted on the validation towns of configs/train/default.yaml for the shipped model:
 #   python benchmarks/bench_calibration.py --fit
-sharpness: 150.0
-cov_scale: 1.0
+sharpness: 100.0
+cov_scale: 0.221
 unmeasured_spread: 0.25       # a direction spreading over more than this share of a uniform draw is not measured
 rival_ratio: 0.1              # a second mode at least this likely (and rival_distance_m away) is not measured
 rival_distance_m: 2.0

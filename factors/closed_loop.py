@@ -38,6 +38,7 @@ from factors.runs import (
 from geoloc.aerial import TileSource
 from geoloc.io.atomic import write_text_atomic
 from geoloc.io.generic_csv import write_measurements_csv
+from geoloc.io.odometry_csv import write_motions_csv
 from geoloc.model.registration import RegistrationModel
 from geoloc.tracking import (
     FrameRegistrar,
@@ -211,16 +212,9 @@ def write_registrations(out_dir: str | Path, name: str, records: Sequence[Regist
     write_measurements_csv(out / f"measurements_{name}.csv", meas)
 
 
-MOTION_COLUMNS = ("t_from_s", "t_to_s", "dx_m", "dy_m", "dyaw_rad", "sigma_dx_m", "sigma_dy_m", "sigma_dyaw_rad")
-
-
 def write_motions(out_dir: str | Path, name: str, motions: Sequence[RelativeMotion]) -> None:
-    """Writes ``OUT/odometry_<name>.csv``: every relative motion (lidar odometry) a loop gave its estimator, in the
-    plane of the earlier frame's body (``RelativeMotion.planar``) with its 1-sigma uncertainties, atomically."""
+    """Writes ``OUT/odometry_<name>.csv`` (geoloc.io.odometry_csv): every relative motion (lidar odometry) a loop
+    gave its estimator, atomically."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    lines = [",".join(MOTION_COLUMNS)]
-    for m in motions:
-        z, R = m.planar()
-        lines.append(",".join(repr(float(v)) for v in (m.t_from_s, m.t_to_s, *z, *np.sqrt(np.diag(R)))))
-    write_text_atomic(out / f"odometry_{name}.csv", "\n".join(lines) + "\n")
+    write_motions_csv(out / f"odometry_{name}.csv", motions)

@@ -28,7 +28,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 import numpy as np
@@ -657,9 +657,12 @@ def run_drive(
     return drive, inputs, runs
 
 
-def run_configs(drive: Drive, cfg: RunConfigs, progress: bool) -> tuple[RunInputs, list[EstimatorRun]]:
-    """Prepares a drive's inputs once and runs every estimator of ``cfg`` on them (in its order)."""
-    inputs = prepare_inputs(drive, cfg.start, cfg.measurements, cfg.validation)
+def run_configs(
+    drive: Drive, cfg: RunConfigs, progress: bool, motions: Sequence[RelativeMotion] = ()
+) -> tuple[RunInputs, list[EstimatorRun]]:
+    """Prepares a drive's inputs once and runs every estimator of ``cfg`` on them (in its order); ``motions``
+    (an earlier loop's lidar odometry) go to the estimators that take them."""
+    inputs = replace(prepare_inputs(drive, cfg.start, cfg.measurements, cfg.validation), motions=tuple(motions))
     log.info(
         "%s: %d IMU samples, %d measurements, %d epochs from t=%.3f s",
         drive.name,

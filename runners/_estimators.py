@@ -77,6 +77,13 @@ def add_common_arguments(parser) -> None:
         help="measurements of an earlier loop (OUT/registrations/measurements_<loop>.csv): the estimators run on "
         "them instead of registering again (no networks)",
     )
+    loop.add_argument(
+        "--odometry",
+        default=None,
+        metavar="CSV",
+        help="with --registrations: that loop's lidar odometry (OUT/registrations/odometry_<loop>.csv), as relative "
+        "motions for the estimators that take them",
+    )
 
 
 def overrides_of(args) -> list[str]:
@@ -122,11 +129,19 @@ def run_command(args, cfg: RunConfigs, command: str, json_name: str) -> int:
 
             drive = replace(drive, measurements=tuple(read_measurements_csv(args.registrations)))
             mode = "cached"
+        elif args.odometry is not None:
+            raise ValueError("--odometry: only with --registrations (a loop gives its own odometry)")
         elif mode == "auto":
             mode = "loop" if drive.frames and tiles is not None else "drive"
         context = {"drive": drive.name, "command": command, "profile": cfg.profile, "registration": mode}
+        motions = ()
         if mode == "cached":
             context["registrations"] = str(args.registrations)
+            if args.odometry is not None:
+                from geoloc.io.odometry_csv import read_motions_csv
+
+                motions = read_motions_csv(args.odometry)
+                context["odometry"] = str(args.odometry)
         if mode == "loop":
             from factors.closed_loop import run_closed_loop, write_motions, write_registrations
             from geoloc.aerial import TileSource
@@ -146,7 +161,7 @@ def run_command(args, cfg: RunConfigs, command: str, json_name: str) -> int:
                 write_registrations(folder.staging / "registrations", "batch_2nd_pass", res.second_pass)
             context.update({"model": args.model or "shipped", "method": args.method, "model_info": info})
         else:
-            inputs, runs = run_configs(drive, cfg, not args.no_progress)
+            inputs, runs = run_configs(drive, cfg, not args.no_progress, motions)
         print_tables(runs, inputs)
         write_outputs(folder.staging, runs, inputs, json_name, context)
         folder.commit({"drive": str(args.drive), "profile": cfg.profile, "registration": mode})

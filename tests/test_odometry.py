@@ -202,3 +202,29 @@ def test_a_motion_without_its_anchor_is_dropped():
     ekf.add_motion(shifted[0])  # the anchor is at t0, not at the motion's start
     ekf.step(shifted[0].t_to_s)
     assert ekf.stats["motions"] == 0
+
+
+def test_motions_csv_round_trip_and_bad_rows(tmp_path):
+    from geoloc.io.odometry_csv import read_motions_csv, write_motions_csv
+
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(6, 6))
+    motions = [RelativeMotion(1.0, 2.0, _pose(3.0, 0.2, 4.0), A @ A.T + np.eye(6)),
+               RelativeMotion(2.0, 3.0, _pose(2.5, -0.1, -2.0), np.diag([1e-6] * 3 + [1e-3] * 3))]  # fmt: skip
+    path = tmp_path / "odometry_isam2.csv"
+    write_motions_csv(path, motions)
+    back = read_motions_csv(path)
+    assert len(back) == 2
+    for a, b in zip(motions, back, strict=True):
+        np.testing.assert_allclose(b.T_a_b, a.T_a_b, atol=1e-12)
+        np.testing.assert_array_equal(b.cov, a.cov)
+        assert (b.t_from_s, b.t_to_s) == (a.t_from_s, a.t_to_s)
+    lines = path.read_text().splitlines()
+    bad = lines[2].split(",")
+    bad[8] = "2.0"  # qw: not a unit quaternion
+    path.write_text("\n".join([lines[0], lines[1], ",".join(bad)]) + "\n")
+    with pytest.raises(ValueError, match=r"odometry_isam2.csv: line 3: quaternion"):
+        read_motions_csv(path)
+    path.write_text("t_s,x_m\n1,2\n")
+    with pytest.raises(ValueError, match="line 1: expected the header"):
+        read_motions_csv(path)

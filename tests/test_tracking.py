@@ -127,6 +127,7 @@ def test_closed_loop_every_estimator(sim_root, model, tmp_path):
     from factors.closed_loop import CLOSED_LOOP_ROWS, run_closed_loop, write_motions, write_registrations
     from factors.runs import ESTIMATORS, load_run_configs
     from geoloc.io.generic_csv import read_measurements_csv
+    from geoloc.io.odometry_csv import read_motions_csv
 
     drive = open_drive(sim_root)
     res = run_closed_loop(drive, model, TileSource(sim_root / "aerial"), load_run_configs(ESTIMATORS),
@@ -147,16 +148,19 @@ def test_closed_loop_every_estimator(sim_root, model, tmp_path):
     loop = res.loops["isam2"]
     assert len(loop.motions) >= 0.5 * (len(loop.records) - 1), loop.motion_failures
     write_motions(tmp_path, "isam2", loop.motions)
-    rows_m = (tmp_path / "odometry_isam2.csv").read_text().splitlines()
-    assert len(rows_m) == 1 + len(loop.motions) and rows_m[0].startswith("t_from_s,t_to_s,dx_m")
+    back_m = read_motions_csv(tmp_path / "odometry_isam2.csv")
+    assert len(back_m) == len(loop.motions)
+    np.testing.assert_allclose(back_m[0].T_a_b, loop.motions[0].T_a_b, atol=1e-12)
+    np.testing.assert_allclose(back_m[0].cov, loop.motions[0].cov, rtol=1e-12)
     # a smoother rerun on the written registrations (no networks) gives the loop's batch again
     import json
 
     from runners.cli import main as cli_main
 
     out = tmp_path / "smooth"
-    rc = cli_main(["smooth", str(sim_root), "--out", str(out), "--no-progress", "--registrations",
-                   str(tmp_path / "measurements_isam2.csv")])  # fmt: skip
+    rc = cli_main(["smooth", str(sim_root), "--out", str(out), "--no-progress",
+                   "--registrations", str(tmp_path / "measurements_isam2.csv"),
+                   "--odometry", str(tmp_path / "odometry_isam2.csv")])  # fmt: skip
     assert rc == 0
     again = json.loads((out / "metrics.json").read_text())
     assert again["registration"] == "cached"
