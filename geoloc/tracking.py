@@ -8,15 +8,16 @@ registration updates the estimator as a :class:`~geoloc.types.PoseMeasurement`. 
 causally.
 
 Lost track: the tracker is *lost* when its own consistency says so: the recent registrations disagree with its
-predictions more than their covariances allow (the sum of the last ``lost.nis_window`` registrations' normalised
-innovations squared, each clipped at the single registration's gate, above the chi-square quantile
-``lost.nis_probability`` of their measured degrees of freedom), or ``lost.max_rejections`` registrations in a row
-were rejected, or the prediction's position sigma exceeds ``lost.max_position_sigma_m`` (an along-road sigma grows
-there when the frames cannot see along the road). Lost, it registers with a wider search (translations and
-rotations, :class:`LostConfig`) and a prior widened by that search, until a registration is accepted
-(*recovered*); while lost only registrations that measure the position in both directions are accepted (a crop
-centred on the wrong stretch of a road still fits across it, at that stretch's heading). Every loss and recovery
-is an event of the result.
+predictions more than their covariances allow (the sum of the last ``lost.nis_window`` accepted registrations'
+normalised innovations squared above the chi-square quantile ``lost.nis_probability`` of their measured degrees
+of freedom; rejected ones do not count there, so that two outliers the gate caught do not make a right
+prediction lost), or most of the last ``lost.nis_window`` registrations were rejected, or
+``lost.max_rejections`` registrations in a row were rejected, or the prediction's position sigma exceeds
+``lost.max_position_sigma_m`` (an along-road sigma grows there when the frames cannot see along the road). Lost,
+it registers with a wider search (translations and rotations, :class:`LostConfig`) and a prior widened by that
+search, until a registration is accepted (*recovered*); while lost only registrations that measure the position
+in both directions are accepted (a crop centred on the wrong stretch of a road still fits across it, at that
+stretch's heading). Every loss and recovery is an event of the result.
 
 Faults never stop the loop: a frame without a scan or images, an image that does not decode, a prior outside the
 aerial imagery are recorded (status ``skipped`` with the reason) and the estimator goes on with the IMU.
@@ -70,8 +71,8 @@ class LostConfig:
     Attributes:
         max_position_sigma_m: lost when the prediction's largest position sigma exceeds this.
         max_rejections: lost after this many rejected registrations in a row.
-        nis_window: lost when the last this many registrations (accepted or rejected, each NIS clipped at the
-            calibration's ``max_mahalanobis_sq``) sum to more than ...
+        nis_window: lost when the normalised innovations squared of the last this many accepted registrations
+            sum to more than ...
         nis_probability: ... the chi-square quantile of this probability for their measured degrees of freedom.
         wide_search_radius_m: translations searched while lost, each axis.
         wide_n_rotations: rotation hypotheses while lost ...
@@ -422,6 +423,7 @@ def track(
     lost, rejections = False, 0
     nis: list[tuple[float, int]] = []  # (clipped NIS, measured degrees of freedom) of the recent registrations
     nis_cap = registrar.cfg.calibration.max_mahalanobis_sq
+    recent: list[bool] = []  # rejected or not, the last nis_window registrations (not skipped, not while lost)
     odometry, growth, last = None, np.zeros((3, 3)), None  # the predicted motion chained between registrations
     odo_cfg = registrar.cfg.odometry
     use_odometry = odo_cfg.enabled and estimator.measures_motion and registrar.drive.rig is not None
@@ -443,6 +445,8 @@ def track(
                 why = f"position sigma {sigma_m:.1f} m"
             elif rejections >= lost_cfg.max_rejections:
                 why = f"{rejections} registrations rejected in a row"
+            elif len(recent) >= lost_cfg.nis_window and 2 * sum(recent) > len(recent):
+                why = f"{sum(recent)} of the last {len(recent)} registrations rejected"
             elif len(nis) >= lost_cfg.nis_window:
                 total, dof = sum(v for v, _ in nis), sum(d for _, d in nis)
                 limit = chi2_quantile(lost_cfg.nis_probability, dof)
@@ -451,6 +455,7 @@ def track(
             if not lost and why is not None:
                 lost = True
                 nis.clear()
+                recent.clear()
                 events.append(TrackEvent(float(t), "lost", why))
                 log.info("%s: lost track at t=%.2f s (%s)", estimator.name, t, why)
             prior_cov = np.array(pred.cov_xy_yaw, np.float64) + floor
@@ -466,9 +471,12 @@ def track(
             rec = registrar.register(frame, pred.xy_yaw, prior_cov, lost, odometry, growth)
             records.append(rec)
             c = rec.calibrated
-            if c is not None and not lost:
+            if c is not None and not lost and rec.status == "accepted":
                 nis.append((min(c.mahalanobis_sq, nis_cap), max(1, 3 - c.unmeasured)))
                 del nis[: -lost_cfg.nis_window]
+            if rec.status != "skipped" and not lost:
+                recent.append(rec.status == "rejected")
+                del recent[: -lost_cfg.nis_window]
             if rec.status == "skipped":
                 log.warning("%s: frame %d not registered: %s", estimator.name, frame.index, rec.reason)
             elif rec.status == "rejected":

@@ -208,22 +208,33 @@ class _StubRegistrar:
 
 
 def test_lost_from_its_own_consistency(sim_root):
-    """Registrations that each pass the gate but jump 2.2 m back and forth across the road are more than their
-    covariances and the prediction's allow: the loop counts itself lost from the NIS of the last registrations,
-    long before sigma or rejections would; registrations at the truth never do."""
+    """Registrations that jump back and forth across the road are more than their covariances and the
+    prediction's allow: the loop counts itself lost from its own consistency, long before sigma or rejections in a
+    row would. At 4 m every jump passes the gate at first, and the accepted ones' NIS says it; at 2.2 m the
+    prediction settles on one side, every other registration is rejected, and most of the window rejected says
+    it. Registrations at the truth never make it lost; outliers amid good registrations (2 of 5) do not either."""
     drive = open_drive(sim_root)
     gt = drive.ground_truth
     t0 = float(gt.t_s[0])
     vel = (gt.T_world_body[1, :3, 3] - gt.T_world_body[0, :3, 3]) / (gt.t_s[1] - gt.t_s[0])
     initial = InitialState(gt.T_world_body[0], np.diag([0.5, 0.5, math.radians(1.0) ** 2]), vel, 0.5)
-    cfg = load_tracking_config()
+    cfg = load_tracking_config(overrides=["odometry.enabled=false"])
     frames = registration_frames(drive, t0, 1)
+    cases = {
+        "jumping 4 m": lambda k: (0.0, 4.0 * (-1) ** k),
+        "jumping 2.2 m": lambda k: (0.0, 2.2 * (-1) ** k),
+        "truth": lambda k: (0.0, 0.0),
+        "2 outliers in 5": lambda k: (0.0, 12.0 if k % 5 in (1, 3) else 0.0),
+    }
     runs = {}
-    for name, offset in (("jumping", lambda k: (0.0, 2.2 * (-1) ** k)), ("truth", lambda k: (0.0, 0.0))):
+    for name, offset in cases.items():
         est = EkfEstimator(load_config(EkfConfig, "estimators/ekf.yaml"), drive.rig.T_body_imu)
         runs[name] = track(est, drive.imu, frames, _StubRegistrar(drive, cfg, offset), initial, t0)
-    jumping = runs["jumping"]
-    lost = [e for e in jumping.events if e.kind == "lost"]
-    assert lost and "inconsistent" in lost[0].reason, jumping.events
-    assert jumping.counts()["rejected"] < cfg.lost.max_rejections
+    for name, why in (("jumping 4 m", "inconsistent"), ("jumping 2.2 m", "of the last 5 registrations rejected")):
+        lost = [e for e in runs[name].events if e.kind == "lost"]
+        assert lost and why in lost[0].reason, (name, runs[name].events)
+        first = next(r for r in runs[name].records if r.t_s >= lost[0].t_s)
+        assert sum(r.status == "rejected" for r in runs[name].records if r.t_s < first.t_s) < cfg.lost.max_rejections
+    assert not runs["2 outliers in 5"].events, runs["2 outliers in 5"].events
+    assert runs["2 outliers in 5"].counts()["rejected"] >= 2
     assert not runs["truth"].events
