@@ -31,7 +31,7 @@ import numpy as np
 from geoloc.geometry import inv_T
 from geoloc.types import RelativeMotion
 
-__all__ = ["LidarOdometryConfig", "scan_odometry", "deskew", "path_length_m"]
+__all__ = ["LidarOdometryConfig", "scan_odometry", "deskew"]
 
 
 @dataclass
@@ -97,12 +97,6 @@ class LidarOdometryConfig:
     consistency_m: float = 0.05
     max_speed_mps: float = 60.0
     sweep_period_s: float = 0.1
-
-
-def path_length_m(chord_m: float, yaw_change_rad: float) -> float:
-    """Arc length of a constant-curvature path with this chord and heading change."""
-    half = 0.5 * abs(yaw_change_rad)
-    return chord_m if half < 1e-6 else chord_m * half / math.sin(half)
 
 
 def _points(points_lidar: np.ndarray, cfg: LidarOdometryConfig, twist_lidar: np.ndarray) -> np.ndarray:

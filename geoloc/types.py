@@ -410,21 +410,6 @@ class RelativeMotion:
         object.__setattr__(self, "T_a_b", T)
         object.__setattr__(self, "cov", 0.5 * (cov + cov.T))
 
-    def distance(self) -> tuple[float, float]:
-        """The path length driven (signed: negative when reversing) and its variance, (m, m^2): the chord
-        lengthened to the arc of a constant turn through the yaw change."""
-        t = self.T_a_b[:3, 3]
-        dyaw = math.atan2(self.T_a_b[1, 0], self.T_a_b[0, 0])
-        chord = float(np.hypot(t[0], t[1]))
-        half = 0.5 * abs(dyaw)
-        s = (chord if half < 1e-6 else chord * half / math.sin(half)) * (1.0 if t[0] >= 0 else -1.0)
-        # the chord's direction in frame a, as a perturbation of the translation expressed in frame b's axes
-        u_a = np.array([t[0], t[1], 0.0]) / max(chord, 1e-9)
-        u_b = self.T_a_b[:3, :3].T @ u_a
-        ratio = s / chord if chord > 1e-9 else 1.0
-        var = float(u_b @ self.cov[3:, 3:] @ u_b) * ratio**2
-        return s, var
-
     def planar(self) -> tuple[np.ndarray, np.ndarray]:
         """The motion in the plane of frame a: (dx_m, dy_m, dyaw_rad), shape (3,), and its covariance, (3, 3).
 

@@ -29,16 +29,13 @@ def _pose(x, y, yaw_deg):
     return T_from_xy_yaw(x, y, math.radians(yaw_deg), 0.0)
 
 
-def test_relative_motion_planar_and_distance():
+def test_relative_motion_planar():
     cov = np.diag([1e-6, 1e-6, 4e-6, 0.01, 0.04, 0.09])
     m = RelativeMotion(1.0, 2.0, _pose(3.0, 4.0, 90.0), cov)
     z, R = m.planar()
     np.testing.assert_allclose(z, [3.0, 4.0, math.pi / 2], atol=1e-12)
     # the translation's perturbation is in frame b: rotated by 90 deg into frame a, x and y swap
     np.testing.assert_allclose(np.diag(R), [0.04, 0.01, 4e-6], atol=1e-12)
-    s, var = m.distance()
-    assert s == pytest.approx(5.0 * (math.pi / 4) / math.sin(math.pi / 4))  # the arc through 90 deg
-    assert var > 0
     with pytest.raises(ValueError, match="positive definite"):
         RelativeMotion(1.0, 2.0, np.eye(4), np.zeros((6, 6)))
     with pytest.raises(ValueError, match="not after"):
