@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from geoloc.geometry import inv_T  # noqa: E402
+from geoloc.geometry import inv_T, wrap_angle_rad  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.io.drive import open_drive  # noqa: E402
 from geoloc.odometry import LidarOdometryConfig, scan_odometry  # noqa: E402
@@ -63,7 +63,7 @@ def evaluate(root: Path, cfg: LidarOdometryConfig, init_sigma_m: float, seed: in
         z, R = m.planar()
         z_true, _ = RelativeMotion(fa.t_s, fb.t_s, T_ab, np.eye(6)).planar()
         e = z - z_true
-        e[2] = (e[2] + np.pi) % (2 * np.pi) - np.pi
+        e[2] = wrap_angle_rad(e[2])
         u = z_true[:2] / max(np.linalg.norm(z_true[:2]), 1e-9) if np.linalg.norm(z_true[:2]) > 0.1 else np.r_[1, 0]
         err.append((float(e[:2] @ u), float(e[0] * -u[1] + e[1] * u[0]), float(np.degrees(e[2]))))
         nees.append(float(e @ np.linalg.solve(R, e)))

@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("--drives: seeds below 6000 are used by training, validation and other benchmarks")
     model, info = load_model()
     cfg = load_run_configs(ESTIMATORS, args.overrides)
-    per_drive = {}
+    per_drive, errors = {}, {}
     for seed, style in towns:
         name = f"{style}_{seed}"
         t0 = time.perf_counter()
@@ -109,9 +109,10 @@ def main(argv: list[str] | None = None) -> int:
         loops = {n: loop.counts() for n, loop in res.loops.items()}
         n_frames = len(res.loops["isam2"].records)
         reg = [registration_errors(drive, loop.records) for loop in res.loops.values()]
+        errors[name] = tuple(np.concatenate([x[j] for x in reg]) for j in range(4))  # every loop's, for coverage
         per_drive[name] = {
             "style": style,
-            "registration_errors": [np.concatenate([x[j] for x in reg]).tolist() for j in range(4)],
+            "registration_coverage": calibration_quality(*errors[name]),
             "rows": rows,
             "loops": loops,
             "events": {n: [e.__dict__ for e in loop.events] for n, loop in res.loops.items()},
@@ -131,8 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     for st in styles:
         ds = [d for d in per_drive.values() if d["style"] == st]
         by_style[st] = {row: float(np.mean([d["rows"][row]["ape_mean_m"] for d in ds])) for row in CLOSED_LOOP_ROWS}
-        e, C, k_xy, k = (np.concatenate([np.asarray(d["registration_errors"][j]) for d in ds]) for j in range(4))
-        coverage[st] = calibration_quality(e.reshape(-1, 3), C.reshape(-1, 3, 3), k_xy.astype(int), k.astype(int))
+        coverage[st] = calibration_quality(*(np.concatenate([errors[n][j] for n, d in per_drive.items()
+                                                             if d["style"] == st]) for j in range(4)))  # fmt: skip
     for row in CLOSED_LOOP_ROWS:
         mean[row]["tracked_drives"] = sum(d["rows"][row]["tracked"] for d in per_drive.values())
         mean[row]["recovered_drives"] = sum(d["rows"][row]["recovered"] for d in per_drive.values())

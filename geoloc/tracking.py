@@ -43,7 +43,7 @@ from geoloc.estimation.interface import EstimationError, Estimator, InitialState
 from geoloc.geo import LocalFrame
 from geoloc.geometry import compose_xy_yaw, inv_T, relative_xy_yaw
 from geoloc.odometry import LidarOdometryConfig, scan_odometry
-from geoloc.types import Drive, Frame, ImuSamples, PoseMeasurement, RelativeMotion
+from geoloc.types import Drive, Frame, ImuSamples, LidarScan, PoseMeasurement, RelativeMotion
 
 if TYPE_CHECKING:  # geoloc.model imports torch; the configs here load without it (the CLI starts fast)
     from geoloc.model.config import ModelConfig
@@ -286,6 +286,17 @@ class FrameRegistrar:
         self.wide = Registrator(model, _wide_config(model_cfg, self.cfg.lost), method=method, device=device)
         acc_s = model_cfg.accumulate_s if self.cfg.accumulate_s is None else self.cfg.accumulate_s
         self.window = FrameWindow(acc_s, model_cfg.accumulate_max_frames)
+        self._scan: tuple[int, LidarScan] | None = None  # the last frame's scan: registration and odometry read it
+
+    def load_scan(self, frame: Frame) -> LidarScan:
+        """The frame's lidar scan, read once for both its registration and the loop's lidar odometry.
+
+        Raises:
+            KeyError: the frame has no scan; OSError, ValueError: it cannot be read.
+        """
+        if self._scan is None or self._scan[0] != frame.index:
+            self._scan = (frame.index, frame.load_scan())
+        return self._scan[1]
 
     def prepare(self, frame: Frame, prior_xy_yaw: np.ndarray, wide: bool = False):
         """Reads a frame and crops the aerial imagery at the prior: (ground input, crop), or why it cannot be
@@ -298,7 +309,7 @@ class FrameRegistrar:
         try:
             images = {name: frame.load_image(name) for name in frame.image_paths}
             ground = prepare_ground(
-                images, frame.load_scan(), self.drive.rig, reach_m=cfg.reach_m, target_pixels=cfg.ground_pixels,
+                images, self.load_scan(frame), self.drive.rig, reach_m=cfg.reach_m, target_pixels=cfg.ground_pixels,
                 voxel_m=cfg.voxel_m, max_points=cfg.max_points, rng=np.random.default_rng(frame.index),
             )  # fmt: skip
             crop = self.tiles.crop_local(self.frame_local, *prior_xy_yaw, cfg.mpp, cfg.aerial_size_px)
@@ -421,8 +432,7 @@ def track(
     records: list[RegistrationRecord] = []
     events: list[TrackEvent] = []
     lost, rejections = False, 0
-    nis: list[tuple[float, int]] = []  # (clipped NIS, measured degrees of freedom) of the recent registrations
-    nis_cap = registrar.cfg.calibration.max_mahalanobis_sq
+    nis: list[tuple[float, int]] = []  # (NIS, measured degrees of freedom) of the recent accepted registrations
     recent: list[bool] = []  # rejected or not, the last nis_window registrations (not skipped, not while lost)
     odometry, growth, last = None, np.zeros((3, 3)), None  # the predicted motion chained between registrations
     odo_cfg = registrar.cfg.odometry
@@ -472,7 +482,7 @@ def track(
             records.append(rec)
             c = rec.calibrated
             if c is not None and not lost and rec.status == "accepted":
-                nis.append((min(c.mahalanobis_sq, nis_cap), max(1, 3 - c.unmeasured)))
+                nis.append((c.mahalanobis_sq, max(1, 3 - c.unmeasured)))
                 del nis[: -lost_cfg.nis_window]
             if rec.status != "skipped" and not lost:
                 recent.append(rec.status == "rejected")
@@ -492,7 +502,7 @@ def track(
         scan = None
         if frame is not None and use_odometry:
             t1 = time.perf_counter()
-            scan = _read_points(frame)
+            scan = _read_points(registrar, frame)
             if scan_prev is not None and scan is not None and last is not None:
                 motion = scan_odometry(scan_prev[1], scan, scan_prev[0], float(t), registrar.drive.rig.T_body_lidar,
                                        inv_T(last.T_world_body) @ pred.T_world_body, odo_cfg)  # fmt: skip
@@ -526,11 +536,11 @@ def track(
     )
 
 
-def _read_points(frame: Frame) -> np.ndarray | None:
+def _read_points(registrar: FrameRegistrar, frame: Frame) -> np.ndarray | None:
     """The frame's lidar points (lidar frame, (N, 3)), or None when the scan is missing or unreadable."""
     if frame.scan_path is None:
         return None
     try:
-        return frame.load_scan().points_lidar
+        return registrar.load_scan(frame).points_lidar
     except (OSError, ValueError, KeyError):
         return None

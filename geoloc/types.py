@@ -7,7 +7,6 @@ comparison has no single truth value.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from geoloc.geo import GeoAnchor
-from geoloc.geometry import xy_yaw_of_T
+from geoloc.geometry import xy_yaw_of_T, yaw_of_R
 
 __all__ = [
     "PinholeIntrinsics",
@@ -420,7 +419,7 @@ class RelativeMotion:
         J = np.zeros((3, 6))
         J[:2, 3:] = R[:2]
         J[2, :3] = R[2]
-        z = np.array([t[0], t[1], math.atan2(R[1, 0], R[0, 0])])
+        z = np.array([t[0], t[1], float(yaw_of_R(R))])
         return z, J @ self.cov @ J.T
 
 
