@@ -25,7 +25,7 @@ from factors.graph import GraphBuilder, NavEstimate, X, insert_state, state_from
 from factors.imu import ImuBuffer
 from geoloc.estimation.ekf import EkfConfig, EkfEstimator
 from geoloc.estimation.gating import mahalanobis2
-from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
+from geoloc.estimation.interface import Estimator, InitialState, PendingMotion, StateEstimate, Trajectory
 from geoloc.geometry import with_xy_yaw
 from geoloc.types import ImuSamples, PoseMeasurement, RelativeMotion
 
@@ -110,8 +110,7 @@ class BatchSmoother(Estimator):
         self._measurements: list[PoseMeasurement | None] = [None]
         self._guess: list[NavEstimate] = [state]
         self._causal: list[StateEstimate] = [state.to_state(None, initial.cov_xy_yaw)]
-        self._anchor: int | None = None
-        self._motion: RelativeMotion | None = None
+        self._pending = PendingMotion()  # anchor: the epoch index a relative motion may start at
         self._motions: list[tuple[int, int, RelativeMotion]] = []  # (from epoch, to epoch, motion)
         self._ekf: EkfEstimator | None = None
         if self.cfg.batch.initialization == "gated_ekf":
@@ -130,16 +129,13 @@ class BatchSmoother(Estimator):
         return self._guess[-1].predict(pim, t_s).to_state(None)
 
     def mark_motion_anchor(self) -> None:
-        self._anchor = len(self._t_s) - 1
+        self._pending.mark(self._t_s[-1], len(self._t_s) - 1)
         if self._ekf is not None:
             self._ekf.mark_motion_anchor()
 
     def add_motion(self, motion: RelativeMotion) -> None:
-        a = self._anchor
-        if a is not None and abs(self._t_s[a] - motion.t_from_s) <= 1e-6:
-            self._motion = motion
-            if self._ekf is not None:
-                self._ekf.add_motion(motion)
+        if self._pending.offer(motion) and self._ekf is not None:
+            self._ekf.add_motion(motion)
 
     def step(self, t_s: float, measurement: PoseMeasurement | None = None) -> StateEstimate:
         t_s = float(t_s)
@@ -152,9 +148,9 @@ class BatchSmoother(Estimator):
         self._t_s.append(t_s)
         self._pims.append(pim)
         self._measurements.append(measurement)
-        motion, self._motion = self._motion, None
-        if motion is not None and self._anchor is not None and abs(motion.t_to_s - t_s) <= 1e-6:
-            self._motions.append((self._anchor, len(self._t_s) - 1, motion))
+        motion = self._pending.take(t_s)
+        if motion is not None:
+            self._motions.append((self._pending.anchor, len(self._t_s) - 1, motion))
         if self._ekf is not None:
             self._guess.append(_snap_to_state(predicted, self._ekf.step(t_s, measurement)))
         else:

@@ -28,7 +28,7 @@ from factors.graph import B, GraphBuilder, NavEstimate, V, X, insert_state
 from factors.imu import ImuBuffer
 from factors.noise import diagonal_sigmas, pose_information_xy_yaw, xy_yaw_cov_of_pose_cov
 from geoloc.estimation.gating import chi2_quantile, mahalanobis2
-from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
+from geoloc.estimation.interface import Estimator, InitialState, PendingMotion, StateEstimate, Trajectory
 from geoloc.geometry import with_xy_yaw, xy_yaw_of_T
 from geoloc.types import ImuSamples, PoseMeasurement, RelativeMotion
 
@@ -77,8 +77,7 @@ class Isam2Estimator(Estimator):
         self._causal: list[StateEstimate] = []
         self._t_accepted_s = float(t0_s)
         self.rejected_t_s, self.resets_t_s = [], []
-        self._anchor: int | None = None  # the epoch a relative motion may start at (None after a restart)
-        self._motion: RelativeMotion | None = None
+        self._pending = PendingMotion()  # anchor: the state index a relative motion may start at
         self.motions_added = 0
         self._update(graph, values, self._stamps(0, t0_s))
         self._window.append(0)
@@ -103,12 +102,10 @@ class Isam2Estimator(Estimator):
         return pred.to_state(None, cov)
 
     def mark_motion_anchor(self) -> None:
-        self._anchor = self._k
+        self._pending.mark(self._t_s[self._k], self._k)
 
     def add_motion(self, motion: RelativeMotion) -> None:
-        a = self._anchor
-        if a is not None and abs(self._t_s[a] - motion.t_from_s) <= 1e-6:
-            self._motion = motion
+        self._pending.offer(motion)
 
     def step(self, t_s: float, measurement: PoseMeasurement | None = None) -> StateEstimate:
         t_s = float(t_s)
@@ -124,9 +121,9 @@ class Isam2Estimator(Estimator):
         values = gtsam.Values()
         insert_state(values, k, predicted)
         self._freeze_leaving(t_s)
-        motion, self._motion = self._motion, None
-        if motion is not None and abs(motion.t_to_s - t_s) <= 1e-6 and self._anchor in self._window:
-            graph.add(self._builder.motion_factor(self._anchor, k, motion))
+        motion, anchor = self._pending.take(t_s), self._pending.anchor
+        if motion is not None and anchor in self._window:
+            graph.add(self._builder.motion_factor(anchor, k, motion))
             self.motions_added += 1
         try:
             self._update(graph, values, self._stamps(k, t_s))
@@ -329,7 +326,7 @@ class Isam2Estimator(Estimator):
 
     def _restart_window(self, k: int) -> None:
         """Before a new smoother starts at state ``k``: the window's other states keep their causal estimates."""
-        self._anchor = None  # a motion from an earlier state would reach outside the new smoother
+        self._pending.clear()  # a motion from an earlier state would reach outside the new smoother
         for j in self._window:
             if j not in self._frozen and j != k:
                 self._frozen[j] = self._causal[j]

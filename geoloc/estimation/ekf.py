@@ -25,7 +25,7 @@ from typing import ClassVar
 import numpy as np
 
 from geoloc.estimation.gating import chi2_quantile, innovation
-from geoloc.estimation.interface import Estimator, InitialState, StateEstimate, Trajectory
+from geoloc.estimation.interface import Estimator, InitialState, PendingMotion, StateEstimate, Trajectory
 from geoloc.geometry import T_from_xy_yaw, wrap_angle_rad, yaw_of_R
 from geoloc.types import ImuSamples, PoseMeasurement, RelativeMotion
 
@@ -260,7 +260,7 @@ class EkfEstimator(Estimator):
         self._clone: np.ndarray | None = None
         self._P_xc = np.zeros((_N, 3))
         self._P_cc = np.zeros((3, 3))
-        self._motion: RelativeMotion | None = None
+        self._pending = PendingMotion()
         self.stats.update(motions=0, motions_rejected=0)
         self._initialized = True
 
@@ -291,7 +291,7 @@ class EkfEstimator(Estimator):
         """Clones the current pose: the next relative motion (:meth:`add_motion`) starts at this epoch."""
         self._require_init()
         self._clone = self._x[:3].copy()
-        self._t_clone = self._t
+        self._pending.mark(self._t)
         self._P_xc = self._P[:, :3].copy()
         self._P_cc = self._P[:3, :3].copy()
 
@@ -299,8 +299,8 @@ class EkfEstimator(Estimator):
         """A relative motion from the anchor epoch to the next :meth:`step`'s, applied in that step (before its
         pose measurement); ignored without an anchor at its start."""
         self._require_init()
-        if self._clone is not None and abs(self._t_clone - motion.t_from_s) <= 1e-6:
-            self._motion = motion
+        if self._clone is not None:
+            self._pending.offer(motion)
 
     def step(self, t_s: float, measurement: PoseMeasurement | None = None) -> StateEstimate:
         self._require_init()
@@ -313,10 +313,12 @@ class EkfEstimator(Estimator):
             self._u, self._t_u = tuple(self._buf_u[n_used - 1]), float(self._buf_t[n_used - 1])
         self._buf_t, self._buf_u = self._buf_t[n_used:], self._buf_u[n_used:]
         self._t = t_s
-        if self._motion is not None:  # epochs between the anchor and the motion's end keep the clone
-            if abs(self._motion.t_to_s - t_s) <= 1e-6:
-                self._update_motion(self._motion)
-            self._motion, self._clone = None, None
+        if self._pending.motion is not None:  # epochs between the anchor and the motion's end keep the clone
+            motion = self._pending.take(t_s)
+            if motion is not None:
+                self._update_motion(motion)
+            self._clone = None
+            self._pending.clear()
         if measurement is not None:
             self._update(measurement)
         est = self._estimate(t_s, self._x, self._P)
@@ -472,6 +474,7 @@ class EkfEstimator(Estimator):
         self._P[:, :d] = 0.0
         self._P[:d, :d] = m.cov
         self._clone = None  # the anchor's cross-covariances no longer hold
+        self._pending.clear()
         self._t_accepted = m.t_s
         self.stats["resets"] += 1
 

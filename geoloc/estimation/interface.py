@@ -33,6 +33,7 @@ __all__ = [
     "Trajectory",
     "Estimator",
     "EstimationError",
+    "PendingMotion",
     "run_estimator",
     "epoch_times",
 ]
@@ -148,6 +149,39 @@ class Estimator(abc.ABC):
         """The body's motion from the anchor epoch to the next :meth:`step`'s epoch, used in that step; dropped
         when the estimator restarted in between (its anchor is gone)."""
         raise NotImplementedError(f"{self.name} does not take relative motions (measures_motion is False)")
+
+
+class PendingMotion:
+    """The bookkeeping every estimator that takes relative motions shares: the anchor the next motion may start
+    at, and the motion once given, until the step at its end takes it.
+
+    ``anchor`` is the estimator's own handle of the anchor epoch (an epoch index, or None).
+    """
+
+    _TOL_S = 1e-6  # a motion's times match an epoch's within this
+
+    def __init__(self) -> None:
+        self.clear()
+
+    def clear(self) -> None:
+        """No anchor (the estimator restarted): a motion given now is dropped."""
+        self.anchor, self.t_anchor_s, self.motion = None, None, None
+
+    def mark(self, t_s: float, anchor=None) -> None:
+        """The epoch at ``t_s`` (handle ``anchor``) is where the next motion may start."""
+        self.anchor, self.t_anchor_s, self.motion = anchor, float(t_s), None
+
+    def offer(self, motion: RelativeMotion) -> bool:
+        """Keeps ``motion`` when it starts at the anchor; returns whether it was kept."""
+        if self.t_anchor_s is None or abs(self.t_anchor_s - motion.t_from_s) > self._TOL_S:
+            return False
+        self.motion = motion
+        return True
+
+    def take(self, t_s: float) -> RelativeMotion | None:
+        """The motion ending at ``t_s``, if one was kept (a kept motion is consumed either way)."""
+        motion, self.motion = self.motion, None
+        return motion if motion is not None and abs(motion.t_to_s - t_s) <= self._TOL_S else None
 
 
 def epoch_times(measurements: Sequence[PoseMeasurement], extra_t_s: np.ndarray | None = None) -> np.ndarray:
