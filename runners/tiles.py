@@ -1,4 +1,4 @@
-"""``geoloc tiles``: import a georeferenced image into an XYZ tile folder, and crop a tile folder (to look at it)."""
+"""``geoloc tiles``: import orthophotos into an XYZ tile folder, fetch tiles from a server, crop a tile folder."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import cv2
 
-from geoloc.aerial import TileSource, import_georeferenced_image, native_zoom
+from geoloc.aerial import TileSource, import_georeferenced_image, import_orthophotos, native_zoom
 from geoloc.io.atomic import write_bytes_atomic
 from geoloc.io.images import read_image
 from runners._argtypes import finite_float, help_and_fail, positive_float, positive_int
@@ -27,13 +27,20 @@ def register(subparsers) -> None:
 
     imp = sub.add_parser(
         "import",
-        help="write a georeferenced image into a tile folder",
-        description="Write an image, given its centre, the bearing of its up direction and its metres per pixel, "
-        "into a tile folder (merging with tiles already there).",
+        help="write orthophotos (GeoTIFF, image + world file, or a plain image) into a tile folder",
+        description="Write orthophotos into a tile folder, reprojected into its Web Mercator tiles and merged with "
+        "the tiles already there (several files: a mosaic). The georeference comes from the file: a GeoTIFF in "
+        "any CRS, or an image with a world file (.jgw/.pgw/.tfw/.wld) and its .prj or --crs. A plain image "
+        "without one is placed by --lat, --lon, --bearing-deg and --mpp.",
     )
-    imp.add_argument("image", type=Path, metavar="IMAGE", help="the image file (RGB)")
-    _add_pose_args(imp)
-    imp.add_argument("--zoom", type=int, default=None, help="tile zoom (default: the finest needed for --mpp)")
+    imp.add_argument("images", type=Path, nargs="+", metavar="FILE", help="orthophoto files")
+    imp.add_argument("--crs", default=None, help="the files' CRS (e.g. EPSG:25832), for world files without .prj")
+    imp.add_argument("--lat", type=finite_float, default=None, help="plain image: latitude of the centre, degrees")
+    imp.add_argument("--lon", type=finite_float, default=None, help="plain image: longitude of the centre, degrees")
+    imp.add_argument("--bearing-deg", type=finite_float, default=0.0, help="plain image: bearing of up (default 0)")
+    imp.add_argument("--mpp", type=positive_float, default=None, help="plain image: metres per pixel")
+    imp.add_argument("--zoom", type=int, default=None,
+                     help="tile zoom (default: the folder's, else the first file's native resolution)")  # fmt: skip
     imp.add_argument("--format", choices=("jpg", "png"), default="jpg", help="tile format (default jpg)")
     imp.add_argument("--attribution", default="", help="credit line of the imagery")
     imp.add_argument("--out", type=Path, required=True, metavar="DIR", help="tile folder (created if needed)")
@@ -59,11 +66,21 @@ def _add_pose_args(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_import(args: argparse.Namespace) -> int:
-    image = read_image(args.image)
-    zoom = native_zoom(args.lat, args.mpp) if args.zoom is None else args.zoom
-    layout = import_georeferenced_image(
-        image, args.lat, args.lon, args.bearing_deg, args.mpp, args.out, zoom, args.format, args.attribution
-    )
+    manual = [name for name in ("lat", "lon", "mpp") if getattr(args, name) is not None]
+    if manual:
+        if len(manual) < 3 or len(args.images) != 1:
+            raise ValueError(
+                "a plain image is placed by --lat, --lon and --mpp (and --bearing-deg), one file at a time"
+            )
+        image = read_image(args.images[0])
+        zoom = native_zoom(args.lat, args.mpp) if args.zoom is None else args.zoom
+        layout = import_georeferenced_image(
+            image, args.lat, args.lon, args.bearing_deg, args.mpp, args.out, zoom, args.format, args.attribution
+        )
+    else:
+        layout = import_orthophotos(
+            args.images, args.out, args.zoom, crs=args.crs, fmt=args.format, attribution=args.attribution
+        )
     log.info("%s: zoom %d, tiles %s", args.out, layout.zoom, layout.bounds)
     return 0
 

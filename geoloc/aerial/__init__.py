@@ -8,7 +8,16 @@ Format: docs/formats/tiles.md. Typical use::
 """
 
 from geoloc.aerial.crop import AerialCrop, crop, crop_local
-from geoloc.aerial.importer import TileRenderer, import_georeferenced_image, native_zoom, render_tiles
+from geoloc.aerial.georaster import GeoRaster, read_georaster
+from geoloc.aerial.importer import (
+    TileRenderer,
+    import_georaster,
+    import_georeferenced_image,
+    import_orthophotos,
+    local_grid_raster,
+    native_zoom,
+    render_tiles,
+)
 from geoloc.aerial.tiles import (
     TileBounds,
     TileLayout,
@@ -28,6 +37,11 @@ __all__ = [
     "crop",
     "crop_local",
     "TileRenderer",
+    "GeoRaster",
+    "read_georaster",
+    "import_georaster",
+    "import_orthophotos",
+    "local_grid_raster",
     "import_georeferenced_image",
     "native_zoom",
     "render_tiles",

@@ -3,10 +3,11 @@
 :func:`render_tiles` is the one tile-writing loop: for each tile it hands the latitudes of the pixel rows and
 longitudes of the pixel columns to a callback that returns the tile's pixels and validity, composites partial
 tiles over what the folder already holds, writes the tiles (:func:`geoloc.aerial.tiles.write_tile`) and finally
-the layout. :func:`import_georeferenced_image` is such a callback for a single image; a renderer (the simulator)
-passes its own.
+the layout. :func:`import_georaster` is such a callback for an orthophoto in any CRS (a GeoTIFF, an image with a
+world file: :mod:`geoloc.aerial.georaster`); a renderer (the simulator) passes its own.
 
-Geometry of a georeferenced image: the image is a local metric grid centred on ``(center_lat_deg,
+Geometry of a plain image given by centre, bearing and scale (:func:`import_georeferenced_image`): the image is a
+local metric grid centred on ``(center_lat_deg,
 center_lon_deg)`` with its up direction (-v) along ``bearing_deg`` and ``mpp`` metres per pixel, on the sphere of
 Web Mercator (radius :data:`geoloc.geo.EARTH_RADIUS_M`): a point at latitude ``lat`` and longitude ``lon`` lies
 ``R * (lat - lat0)`` north and ``R * cos(lat) * (lon - lon0)`` east of the centre (radians). This is exactly the
@@ -17,6 +18,7 @@ the crop's linear map (:mod:`geoloc.aerial.crop`) to 1e-5 relative.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import replace
@@ -24,9 +26,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from pyproj import CRS, Transformer
 from tqdm import tqdm
 
 from geoloc.aerial.crop import antialias_blur, box_reduce, en_from_uv_affine, invert_affine, reduction_plan
+from geoloc.aerial.georaster import GeoRaster, read_georaster
 from geoloc.aerial.tiles import (
     LAYOUT_FILENAME,
     TileBounds,
@@ -39,9 +43,18 @@ from geoloc.aerial.tiles import (
     write_tile,
 )
 from geoloc.geo import EARTH_RADIUS_M, meters_per_pixel
-from geoloc.geometry import wrap_angle_rad
 
-__all__ = ["TileRenderer", "render_tiles", "import_georeferenced_image", "native_zoom"]
+__all__ = [
+    "TileRenderer",
+    "render_tiles",
+    "import_georaster",
+    "import_orthophotos",
+    "import_georeferenced_image",
+    "local_grid_raster",
+    "native_zoom",
+]
+
+log = logging.getLogger("geoloc.tiles")
 
 #: ``render(x, y, lat_deg (T,), lon_deg (T,)) -> (rgb (T, T, 3) uint8, valid (T, T) bool or None) or None``:
 #: pixel (row i, column j) of tile (x, y) is at (lat_deg[i], lon_deg[j]); None = nothing to write for this tile.
@@ -130,6 +143,129 @@ def render_tiles(
     return layout
 
 
+def _interp_matrix(n_out: int, n_knots: int) -> np.ndarray:
+    """(n_out, n_knots) weights of linear interpolation from ``n_knots`` equally spaced knots spanning the
+    ``n_out`` outputs' end points."""
+    x = np.linspace(0.0, n_knots - 1.0, n_out)
+    i0 = np.minimum(np.floor(x).astype(int), n_knots - 2)
+    t = x - i0
+    W = np.zeros((n_out, n_knots))
+    W[np.arange(n_out), i0] = 1.0 - t
+    W[np.arange(n_out), i0 + 1] = t
+    return W
+
+
+def import_georaster(
+    raster: GeoRaster,
+    out_dir: str | Path,
+    zoom: int | None = None,
+    fmt: str = "jpg",
+    attribution: str = "",
+    *,
+    tile_size_px: int = 256,
+    progress: bool = True,
+) -> TileLayout:
+    """Reprojects a georeferenced orthophoto (any CRS) into the Web Mercator tile folder ``out_dir``.
+
+    Each tile pixel's latitude/longitude goes through pyproj into the raster's CRS and its pixel grid (exactly on
+    a 17 x 17 lattice of the tile, bilinear between: a projection is smooth over a tile, the interpolation error
+    is far below a millimetre), then the image is sampled bilinearly, anti-aliased when the tiles are coarser than
+    it (as :func:`geoloc.aerial.crop.crop`). Tile pixels whose bilinear neighbourhood is not entirely inside the
+    image and its ``valid`` are left without imagery; tiles the image does not touch are not written. Tiles
+    already in the folder are composited under the new ones (a mosaic: import several files into one folder).
+
+    Args:
+        raster: the orthophoto (:func:`geoloc.aerial.georaster.read_georaster`).
+        out_dir: the tile folder (created if needed; may already hold tiles of the same zoom, format, size).
+        zoom: the tiles' zoom; None: :func:`native_zoom` of the raster's ground resolution (no detail lost).
+        fmt: "jpg" or "png".
+        attribution: credit line of the imagery.
+        tile_size_px: tile size (256 for standard XYZ tiles).
+        progress: show a progress bar.
+
+    Returns:
+        The layout written to ``out_dir/layout.json``.
+    """
+    h, w = raster.height_px, raster.width_px
+    lat_c, lon_c = raster.center_latlon()
+    mpp = raster.ground_mpp()
+    if zoom is None:
+        zoom = native_zoom(lat_c, mpp, tile_size_px)
+    layout = TileLayout(zoom=zoom, format=fmt, tile_size_px=tile_size_px, attribution=attribution)
+
+    # prefilter the image when the tiles are coarser than it, as the crop does
+    level, sigma_px = reduction_plan(layout.ground_mpp(lat_c) / mpp, max_level=12)
+    f = 1 << level
+    rgba = np.zeros((-(-h // f) * f, -(-w // f) * f, 4), np.uint8)
+    rgba[:h, :w, :3] = raster.rgb
+    rgba[:h, :w, 3] = np.where(raster.valid, np.uint8(_VALID), np.uint8(0))
+    rgba[rgba[..., 3] == 0] = 0
+    src = antialias_blur(box_reduce(rgba, level), sigma_px)
+    if max(src.shape[:2]) >= _REMAP_MAX_PX:
+        raise ValueError(
+            f"{raster.source}: the image ({w}x{h} px) is too large to resample at once; split it into pieces "
+            f"under {_REMAP_MAX_PX} px (e.g. gdal_retile.py) and import each into the same folder"
+        )
+    # tile pixel -> CRS -> image pixel centre (u, v) -> reduced pixel ((u - (f - 1) / 2) / f)
+    A_px_crs = invert_affine(raster.A_crs_px)
+    A_src_crs = (A_px_crs - np.array([[0.0, 0.0, (f - 1) / 2.0]])) / f
+    to_crs = Transformer.from_crs("EPSG:4326", raster.crs, always_xy=True)
+    knots = 17
+    W = _interp_matrix(tile_size_px, knots)
+    pick = np.linspace(0, tile_size_px - 1, knots)
+
+    def render(x: int, y: int, lat_deg: np.ndarray, lon_deg: np.ndarray):
+        lat_k = np.interp(pick, np.arange(tile_size_px), lat_deg)
+        lon_k = np.interp(pick, np.arange(tile_size_px), lon_deg)
+        cx, cy = to_crs.transform(*np.meshgrid(lon_k, lat_k))
+        cx, cy = W @ np.asarray(cx) @ W.T, W @ np.asarray(cy) @ W.T
+        if not (np.all(np.isfinite(cx)) and np.all(np.isfinite(cy))):
+            return None  # outside the CRS's domain: no imagery there
+        map_u = (A_src_crs[0, 0] * cx + A_src_crs[0, 1] * cy + A_src_crs[0, 2]).astype(np.float32)
+        map_v = (A_src_crs[1, 0] * cx + A_src_crs[1, 1] * cy + A_src_crs[1, 2]).astype(np.float32)
+        out = cv2.remap(src, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        tile_valid = out[..., 3] == _VALID
+        return (np.ascontiguousarray(out[..., :3]), tile_valid) if tile_valid.any() else None
+
+    lat_deg, lon_deg = raster.outline_latlon()
+    bounds = tiles_covering(zoom, lat_deg.min(), lon_deg.min(), lat_deg.max(), lon_deg.max())
+    return render_tiles(out_dir, layout, render, bounds, progress=progress)
+
+
+def local_grid_raster(
+    image_rgb: np.ndarray,
+    center_lat_deg: float,
+    center_lon_deg: float,
+    bearing_deg: float,
+    mpp: float,
+    valid: np.ndarray | None = None,
+    source: str = "image",
+) -> GeoRaster:
+    """A plain image given by its centre, the bearing of its up direction and its metres per pixel, as a
+    :class:`GeoRaster` (module docstring: a local metric grid on the Web Mercator sphere, which is the sinusoidal
+    projection about the centre's meridian, offset to the centre)."""
+    img = np.asarray(image_rgb)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise ValueError(f"{source}: image must be (H, W, 3) uint8, got {img.shape} {img.dtype}")
+    for name, value in (("center_lat_deg", center_lat_deg), ("center_lon_deg", center_lon_deg)):
+        if not math.isfinite(value):
+            raise ValueError(f"{source}: {name}={value!r} must be finite")
+    if not (math.isfinite(bearing_deg) and math.isfinite(mpp) and mpp > 0):
+        raise ValueError(f"{source}: bearing_deg={bearing_deg!r}, mpp={mpp!r}: need finite, mpp > 0")
+    h, w = img.shape[:2]
+    if valid is None:
+        valid = np.ones((h, w), bool)
+    valid = np.asarray(valid, bool)
+    if valid.shape != (h, w):
+        raise ValueError(f"{source}: valid must have shape {(h, w)}, got {valid.shape}")
+    crs = CRS.from_proj4(f"+proj=sinu +lon_0={center_lon_deg!r} +R={EARTH_RADIUS_M!r} +units=m +no_defs")
+    A = en_from_uv_affine(bearing_deg, mpp, h, w)
+    A[1, 2] += EARTH_RADIUS_M * math.radians(center_lat_deg)
+    return GeoRaster(img, valid, crs, A, source)
+
+
 def import_georeferenced_image(
     image_rgb: np.ndarray,
     center_lat_deg: float,
@@ -145,12 +281,8 @@ def import_georeferenced_image(
     tile_size_px: int = 256,
     progress: bool = True,
 ) -> TileLayout:
-    """Writes a georeferenced image into the tile folder ``out_dir`` (module docstring for the geometry).
-
-    Resampling is bilinear, anti-aliased when the tiles are coarser than the image (as in
-    :func:`geoloc.aerial.crop.crop`). Tile pixels whose bilinear neighbourhood is not entirely inside the image
-    (and inside ``valid``) are left without imagery: partly covered tiles carry their validity, tiles not touched
-    by the image are not written (docs/formats/tiles.md).
+    """Writes a plain image, given by its centre, bearing and scale, into the tile folder ``out_dir``
+    (:func:`local_grid_raster` then :func:`import_georaster`).
 
     Args:
         image_rgb: shape (H, W, 3) uint8 RGB (or (H, W) grey).
@@ -169,65 +301,56 @@ def import_georeferenced_image(
     Returns:
         The layout written to ``out_dir/layout.json``.
     """
-    img = np.asarray(image_rgb)
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
-    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
-        raise ValueError(f"import_georeferenced_image: image must be (H, W, 3) uint8, got {img.shape} {img.dtype}")
-    h, w = img.shape[:2]
-    for name, value in (("center_lat_deg", center_lat_deg), ("center_lon_deg", center_lon_deg)):
-        if not math.isfinite(value):
-            raise ValueError(f"import_georeferenced_image: {name}={value!r} must be finite")
-    if not (math.isfinite(bearing_deg) and math.isfinite(mpp) and mpp > 0):
-        raise ValueError(f"import_georeferenced_image: bearing_deg={bearing_deg!r}, mpp={mpp!r}: need finite, mpp > 0")
-    alpha = np.full((h, w), _VALID, np.uint8)
-    if valid is not None:
-        valid = np.asarray(valid, bool)
-        if valid.shape != (h, w):
-            raise ValueError(f"import_georeferenced_image: valid must have shape {(h, w)}, got {valid.shape}")
-        alpha[~valid] = 0
-    layout = TileLayout(zoom=zoom, format=fmt, tile_size_px=tile_size_px, attribution=attribution)
+    raster = local_grid_raster(image_rgb, center_lat_deg, center_lon_deg, bearing_deg, mpp, valid,
+                               "import_georeferenced_image")  # fmt: skip
+    return import_georaster(raster, out_dir, zoom, fmt, attribution, tile_size_px=tile_size_px, progress=progress)
 
-    # prefilter the image when the tiles are coarser than it, as the crop does
-    scale = layout.ground_mpp(center_lat_deg) / mpp  # image pixels per tile pixel
-    level, sigma_px = reduction_plan(scale, max_level=12)
-    f = 1 << level
-    rgba = np.zeros((-(-h // f) * f, -(-w // f) * f, 4), np.uint8)
-    rgba[:h, :w, :3] = img
-    rgba[:h, :w, 3] = alpha
-    rgba[rgba[..., 3] == 0] = 0
-    src = antialias_blur(box_reduce(rgba, level), sigma_px)
-    if max(src.shape[:2]) >= _REMAP_MAX_PX:
-        raise ValueError(
-            f"import_georeferenced_image: the image ({w}x{h} px) is too large to resample at once; split it into "
-            f"pieces under {_REMAP_MAX_PX} px and import each"
-        )
 
-    A_uv_en = invert_affine(en_from_uv_affine(bearing_deg, mpp, h, w))
-    A_src_en = (A_uv_en - np.array([[0.0, 0.0, (f - 1) / 2.0]])) / f
-    lat0_rad, lon0_rad = math.radians(center_lat_deg), math.radians(center_lon_deg)
+def import_orthophotos(
+    paths: Iterable[str | Path],
+    out_dir: str | Path,
+    zoom: int | None = None,
+    *,
+    crs: str | CRS | None = None,
+    fmt: str = "jpg",
+    attribution: str = "",
+    progress: bool = True,
+) -> TileLayout:
+    """Imports orthophoto files (GeoTIFF, image + world file; :func:`geoloc.aerial.georaster.read_georaster`)
+    into one tile folder, a mosaic where they overlap (a later file's valid pixels win).
 
-    def render(x: int, y: int, lat_deg: np.ndarray, lon_deg: np.ndarray):
-        lat = np.radians(lat_deg)
-        north_m = EARTH_RADIUS_M * (lat - lat0_rad)
-        dlon = wrap_angle_rad(np.radians(lon_deg) - lon0_rad)
-        east_m = EARTH_RADIUS_M * np.cos(lat)[:, None] * dlon[None, :]
-        map_u = (A_src_en[0, 0] * east_m + A_src_en[0, 1] * north_m[:, None] + A_src_en[0, 2]).astype(np.float32)
-        map_v = (A_src_en[1, 0] * east_m + A_src_en[1, 1] * north_m[:, None] + A_src_en[1, 2]).astype(np.float32)
-        out = cv2.remap(src, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        tile_valid = out[..., 3] == _VALID
-        return (np.ascontiguousarray(out[..., :3]), tile_valid) if tile_valid.any() else None
+    Args:
+        paths: the image files.
+        out_dir: the tile folder.
+        zoom: the tiles' zoom; None: the folder's if it has tiles, else the native zoom of the first file.
+        crs: the CRS of every file (overrides the files' own; needed for world files without ``.prj``).
+        fmt: tile format of a new folder ("jpg" or "png").
+        attribution: credit line of the imagery.
+        progress: show progress bars.
 
-    # the tiles under the image: its outline (grown by a pixel) through the inverse of the geometry above
-    s = np.linspace(0.0, 1.0, 33)
-    us, vs = -1.5 + s * (w + 2), -1.5 + s * (h + 2)
-    edge_u = np.concatenate([us, us, np.full_like(s, -1.5), np.full_like(s, w + 0.5)])
-    edge_v = np.concatenate([np.full_like(s, -1.5), np.full_like(s, h + 0.5), vs, vs])
-    A_en_uv = en_from_uv_affine(bearing_deg, mpp, h, w)
-    east_m = A_en_uv[0, 0] * edge_u + A_en_uv[0, 1] * edge_v + A_en_uv[0, 2]
-    north_m = A_en_uv[1, 0] * edge_u + A_en_uv[1, 1] * edge_v + A_en_uv[1, 2]
-    lat_rad = lat0_rad + north_m / EARTH_RADIUS_M
-    lat_deg = np.degrees(lat_rad)
-    lon_deg = center_lon_deg + np.degrees(east_m / (EARTH_RADIUS_M * np.cos(lat_rad)))
-    bounds = tiles_covering(zoom, lat_deg.min(), lon_deg.min(), lat_deg.max(), lon_deg.max())
-    return render_tiles(out_dir, layout, render, bounds, progress=progress)
+    Returns:
+        The layout written to ``out_dir/layout.json``.
+
+    Raises:
+        FileNotFoundError: a file does not exist (checked before anything is written).
+        ValueError: no files, or a file cannot be read (named); the files before it stay imported.
+    """
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise ValueError("import_orthophotos: no image files given")
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise FileNotFoundError(f"no such image file: {', '.join(missing)}")
+    out_dir = Path(out_dir)
+    if zoom is None and (out_dir / LAYOUT_FILENAME).is_file():
+        zoom = read_layout(out_dir).zoom
+    layout = None
+    for i, path in enumerate(paths):  # one at a time: a mosaic of large files is never in memory at once
+        raster = read_georaster(path, crs)
+        if zoom is None:
+            zoom = native_zoom(raster.center_latlon()[0], raster.ground_mpp())
+        if progress:
+            log.info("%s (%d of %d): %d x %d px, %.3f m per pixel, %s", path, i + 1, len(paths), raster.width_px,
+                     raster.height_px, raster.ground_mpp(), raster.crs.to_string())  # fmt: skip
+        layout = import_georaster(raster, out_dir, zoom, fmt, attribution, progress=progress)
+    return layout
