@@ -33,7 +33,6 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
-from tqdm import tqdm
 
 from geoloc.aerial import TileSource
 from geoloc.calibration import CalibratedRegistration, CalibrationConfig, calibrate_volume
@@ -43,6 +42,7 @@ from geoloc.estimation.interface import EstimationError, Estimator, InitialState
 from geoloc.geo import LocalFrame
 from geoloc.geometry import compose_xy_yaw, inv_T, relative_xy_yaw
 from geoloc.odometry import LidarOdometryConfig, scan_odometry
+from geoloc.progress import progress_bar
 from geoloc.types import Drive, Frame, ImuSamples, LidarScan, PoseMeasurement, RelativeMotion
 
 if TYPE_CHECKING:  # geoloc.model imports torch; the configs here load without it (the CLI starts fast)
@@ -440,7 +440,7 @@ def track(
     motions: list[RelativeMotion] = []
     motion_failures: list[tuple[float, str]] = []
     odometry_s, scan_prev = 0.0, None  # (t_s, points) of the last registered frame's scan
-    for t in tqdm(epochs, desc=f"track {estimator.name}", unit="epoch", disable=not progress, leave=False):
+    for t in progress_bar(epochs, desc=f"track {estimator.name}", unit="epoch", enabled=progress, leave=False):
         k = int(np.searchsorted(imu.t_s, t, side="right"))
         if k > j:
             estimator.add_imu(imu.rows(j, k))

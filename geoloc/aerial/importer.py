@@ -27,7 +27,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 from pyproj import CRS, Transformer
-from tqdm import tqdm
 
 from geoloc.aerial.crop import antialias_blur, box_reduce, en_from_uv_affine, invert_affine, reduction_plan
 from geoloc.aerial.georaster import GeoRaster, read_georaster
@@ -43,6 +42,7 @@ from geoloc.aerial.tiles import (
     write_tile,
 )
 from geoloc.geo import EARTH_RADIUS_M, meters_per_pixel
+from geoloc.progress import progress_bar
 
 __all__ = [
     "TileRenderer",
@@ -123,7 +123,7 @@ def render_tiles(
     layout = _merged_layout(out_dir, replace(layout, bounds=None))
     todo = tiles.tiles() if isinstance(tiles, TileBounds) else list(tiles)
     written: TileBounds | None = None
-    for x, y in tqdm(todo, desc=f"tiles z{layout.zoom}", unit="tile", disable=not progress):
+    for x, y in progress_bar(todo, desc=f"tiles z{layout.zoom}", unit="tile", enabled=progress):
         lat_deg, lon_deg = tile_pixel_latlon(layout, x, y)
         result = render(x, y, lat_deg, lon_deg)
         if result is None:

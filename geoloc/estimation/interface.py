@@ -216,7 +216,7 @@ def run_estimator(
         EstimationError: the estimator failed (a solver error) or produced a non-finite pose; the message names
             the estimator, the epoch and the last inputs before it.
     """
-    from tqdm import tqdm
+    from geoloc.progress import progress_bar
 
     by_time: dict[float, PoseMeasurement] = {}
     for m in measurements:
@@ -234,7 +234,7 @@ def run_estimator(
         estimator.mark_motion_anchor()
     j = int(np.searchsorted(imu.t_s, t0_s, side="left"))
     last_m: PoseMeasurement | None = None
-    for t in tqdm(epochs, desc=estimator.name, unit="epoch", disable=not progress, leave=False):
+    for t in progress_bar(epochs, desc=estimator.name, unit="epoch", enabled=progress, leave=False):
         k = int(np.searchsorted(imu.t_s, t, side="right"))
         m = by_time.get(float(t))
         try:

@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from geoloc.aerial import TileSource
 from geoloc.geo import LocalFrame
@@ -27,6 +26,7 @@ from geoloc.io.generic_csv import write_measurements_csv
 from geoloc.model.accumulation import noisy_relative_xy_yaw
 from geoloc.model.lifting import prepare_ground
 from geoloc.model.registration import PointSet, RegistrationResult, Registrator
+from geoloc.progress import progress_bar
 from geoloc.types import Drive, PoseMeasurement
 
 __all__ = ["DriveRegistration", "draw_prior", "recall_summary", "register_drive", "write_registration_outputs"]
@@ -194,7 +194,7 @@ def register_drive(
             return f"aerial imagery covers {100 * crop.valid.mean():.0f} % of the crop"
         return truth, prior, ground, crop, time.perf_counter() - t0
 
-    for f in tqdm(chosen, desc="register", unit="frame", disable=not progress):
+    for f in progress_bar(chosen, desc="register", unit="frame", enabled=progress):
         prepared = prepare(f)
         if isinstance(prepared, str):
             skipped[f.index] = prepared

@@ -22,10 +22,10 @@ from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from geoloc.aerial.tiles import TileBounds, TileLayout, tiles_covering, write_layout, write_tile
 from geoloc.geo import LocalFrame, global_px_to_latlon
+from geoloc.progress import progress_bar
 
 if TYPE_CHECKING:
     from geoloc.sim.world import World
@@ -182,7 +182,7 @@ def render_aerial_tiles(
         rng: draws the flight's look (colour balance, haze, noise, misregistration direction); default seeded by
             the world's town seed, so the same call writes the same bytes.
         supersample: sub-samples per pixel along each axis (anti-aliasing of markings and edges).
-        progress: show a tqdm progress bar.
+        progress: show a progress bar (on a terminal).
 
     Returns:
         The :class:`~geoloc.aerial.tiles.TileLayout` written (its ``bounds`` are the tiles rendered).
@@ -208,7 +208,7 @@ def render_aerial_tiles(
     )
     out = Path(out_dir)
     tiles = tb.tiles()
-    for tx, ty in tqdm(tiles, desc="aerial tiles", unit="tile", disable=not progress, leave=False):
+    for tx, ty in progress_bar(tiles, desc="aerial tiles", unit="tile", enabled=progress, leave=False):
         rgb = render_aerial_tile(world, frame, layout, tx, ty, look, seed, supersample)
         write_tile(out, layout, tx, ty, rgb)
     write_layout(out, layout)

@@ -28,7 +28,6 @@ from typing import ClassVar
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from geoloc.aerial.crop import AerialCrop
 from geoloc.aerial.tiles import TileSource
@@ -39,6 +38,7 @@ from geoloc.io.images import read_image
 from geoloc.io.kitti360 import FISHEYE_CAMERAS, PERSPECTIVE_CAMERAS, Kitti360Paths
 from geoloc.io.kitti360_write import Kitti360Writer
 from geoloc.io.kitti_common import read_velodyne_bin
+from geoloc.progress import progress_bar
 from geoloc.sim.imu import ImuNoiseConfig, simulate_imu
 from geoloc.sim.motion import SpeedProfileConfig, VehicleMotion, motion_along_path
 from geoloc.sim.rig import BODY_HEIGHT_M, RigConfig, build_rig
@@ -306,7 +306,7 @@ def simulate_drive(out_dir: str | Path, cfg: SimulationConfig, progress: bool = 
     skipped = []
     with Kitti360Writer(out_dir, cfg.sequence, rig, town.anchor) as writer:
         writer.write_calibration()
-        bar = tqdm(rendered, desc=f"simulate {cfg.sequence}", unit="frame", disable=not progress)
+        bar = progress_bar(rendered, desc=f"simulate {cfg.sequence}", unit="frame", enabled=progress)
         for k in bar:
             t_k = float(t0 + t_rel_s[k])
             files = _frame_files(paths, rig, k)

@@ -20,13 +20,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from geoloc.geo import GeoAnchor
 from geoloc.io.atomic import atomic_path, to_json, write_text_atomic
 from geoloc.io.drive import open_drive
 from geoloc.model.config import ModelConfig
 from geoloc.model.lifting import GroundInput, prepare_ground
+from geoloc.progress import progress_bar
 from geoloc.types import Drive
 
 __all__ = ["CachedDrive", "cache_key", "build_cache", "load_cached_drive", "load_ground", "CACHE_VERSION"]
@@ -126,7 +126,7 @@ def build_cache(
         if not frames:
             raise ValueError(f"{root}: no frame with images, a lidar scan and a ground-truth pose")
         folder.mkdir(parents=True, exist_ok=True)
-        for f in tqdm(frames, desc=f"cache {root.name}", unit="frame", disable=not progress):
+        for f in progress_bar(frames, desc=f"cache {root.name}", unit="frame", enabled=progress):
             path = folder / f"{f.index:010d}.npz"
             if path.is_file():
                 continue

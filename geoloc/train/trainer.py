@@ -23,12 +23,12 @@ from typing import ClassVar
 import numpy as np
 import torch
 import torch.distributed as dist
-from tqdm import tqdm
 
 from geoloc.io.atomic import atomic_path, to_json, write_json_atomic
 from geoloc.model.config import ModelConfig
 from geoloc.model.loss import soft_triplet_loss
 from geoloc.model.registration import RegistrationModel, batch_to, load_model, save_model
+from geoloc.progress import progress_bar
 from geoloc.train.cache import CachedDrive
 from geoloc.train.data import TrainDataConfig
 from geoloc.train.samples import AugmentConfig, SampleMaker
@@ -389,8 +389,8 @@ class Trainer:
         if resumed:
             log.info("resumed %s at step %d", self.checkpoint_path, self.step)
         log_path = self.out_dir / "train_log.jsonl"
-        bar = tqdm(
-            total=cfg.steps, initial=self.step, desc="train", unit="step", disable=not self.progress or self.rank
+        bar = progress_bar(
+            total=cfg.steps, initial=self.step, desc="train", unit="step", enabled=self.progress and not self.rank
         )
         window: list[dict] = []
         while self.step < cfg.steps:
