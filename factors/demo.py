@@ -118,7 +118,7 @@ def run_demo(
         write_registrations(out / "registrations", name, loop.records)
         write_motions(out / "registrations", name, loop.motions)
     write_registrations(out / "registrations", "batch_2nd_pass", res.second_pass)
-    result = write_outputs(out, res.runs, res.inputs, "comparison.json", context)
+    result = write_outputs(out, res.runs, res.inputs, "comparison.json", context, drive.anchor)
     draw_on_aerial(drive, tiles, res.runs, out / "aerial.png")
     loop = res.loops.get("isam2") or next(iter(res.loops.values()))
     accepted = [r for r in loop.records if r.status == "accepted"]

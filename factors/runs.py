@@ -621,19 +621,37 @@ def route_overrides(overrides: Sequence[str], names: Sequence[str], default: str
     return out
 
 
-def write_outputs(out_dir, runs: Sequence[EstimatorRun], inputs: RunInputs, json_name: str, context: Mapping) -> dict:
-    """Writes OUT/<row>.tum for every run, OUT/<json_name> (:func:`comparison_dict`) and the pictures
-    (trajectories.png, errors.png, and comparison.png when there are several rows). Returns the JSON dict."""
+def write_outputs(
+    out_dir, runs: Sequence[EstimatorRun], inputs: RunInputs, json_name: str, context: Mapping, anchor=None
+) -> dict:
+    """Writes OUT/<row>.tum and OUT/<row>.cov.csv for every run; with the drive's geo ``anchor`` also
+    OUT/<row>.geo.csv and OUT/trajectories.geojson (geoloc.io.geo_outputs); OUT/<json_name>
+    (:func:`comparison_dict`) and the pictures (trajectories.png, errors.png, and comparison.png when there are
+    several rows). Returns the JSON dict."""
     from pathlib import Path
 
     from geoloc.io.atomic import write_json_atomic
+    from geoloc.io.geo_outputs import write_cov_csv, write_geo_csv, write_geojson
     from geoloc.io.tum import write_tum
     from geoloc.plots import plot_comparison, plot_errors, plot_trajectories
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     for r in runs:
-        write_tum(out / f"{r.label}.tum", r.trajectory.t_s, r.trajectory.T_world_body, comment=f"geoloc {r.label}")
+        tr = r.trajectory
+        write_tum(out / f"{r.label}.tum", tr.t_s, tr.T_world_body, comment=f"geoloc {r.label}")
+        write_cov_csv(out / f"{r.label}.cov.csv", tr.t_s, tr.cov_xy_yaw)
+        if anchor is not None:
+            write_geo_csv(out / f"{r.label}.geo.csv", anchor, tr.t_s, tr.T_world_body, tr.cov_xy_yaw)
+    if anchor is not None:
+        lines = [(r.label, "estimate", r.trajectory.t_s, r.trajectory.T_world_body) for r in runs]
+        if inputs.ground_truth is not None:
+            lines.append(("ground_truth", "ground_truth", inputs.ground_truth.t_s, inputs.ground_truth.T_world_body))
+        write_geojson(out / "trajectories.geojson", anchor, lines)
+    else:
+        log.warning("%s: the drive has no geo anchor: no <row>.geo.csv or trajectories.geojson (local frame only)",
+                    context.get("drive", out))  # fmt: skip
+    context = {**context, "geo_outputs": anchor is not None}
     result = comparison_dict(runs, context)
     write_json_atomic(out / json_name, result)
     title = str(context.get("drive", ""))

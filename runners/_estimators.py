@@ -163,6 +163,6 @@ def run_command(args, cfg: RunConfigs, command: str, json_name: str) -> int:
         else:
             inputs, runs = run_configs(drive, cfg, not args.no_progress, motions)
         print_tables(runs, inputs)
-        write_outputs(folder.staging, runs, inputs, json_name, context)
+        write_outputs(folder.staging, runs, inputs, json_name, context, drive.anchor)
         folder.commit({"drive": str(args.drive), "profile": cfg.profile, "registration": mode})
     return 0
