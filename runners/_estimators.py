@@ -6,12 +6,15 @@
 from __future__ import annotations
 
 import argparse
+import logging
 from collections.abc import Sequence
 from pathlib import Path
 
 from factors.runs import EstimatorRun, RunConfigs, RunInputs, format_table, write_outputs
 
 __all__ = ["add_common_arguments", "overrides_of", "print_tables", "run_command"]
+
+log = logging.getLogger("geoloc")
 
 
 class _IntermixedParser(argparse.ArgumentParser):
@@ -99,6 +102,12 @@ def print_tables(runs: Sequence[EstimatorRun], inputs: RunInputs) -> None:
         print(format_table(runs, held_out=True))
 
 
+_NO_TILES = (
+    "give a tile folder with --tiles DIR, made by `geoloc tiles fetch --drive DRIVE --url ... --out DIR` "
+    "(a tile or WMS server) or `geoloc tiles import ORTHOPHOTO.tif --out DIR` (GeoTIFFs, world files)"
+)
+
+
 def _tiles_dir(args, drive) -> Path | None:
     """The aerial tile folder of a run: --tiles, else DRIVE/aerial when it exists."""
     if args.tiles is not None:
@@ -133,6 +142,9 @@ def run_command(args, cfg: RunConfigs, command: str, json_name: str) -> int:
             raise ValueError("--odometry: only with --registrations (a loop gives its own odometry)")
         elif mode == "auto":
             mode = "loop" if drive.frames and tiles is not None else "drive"
+            if drive.frames and tiles is None:
+                log.warning("%s: the drive has camera/lidar frames but no aerial tiles, so it is not registered "
+                            "(the drive's own measurements are used); %s", args.drive, _NO_TILES)  # fmt: skip
         context = {"drive": drive.name, "command": command, "profile": cfg.profile, "registration": mode}
         motions = ()
         if mode == "cached":
@@ -148,7 +160,7 @@ def run_command(args, cfg: RunConfigs, command: str, json_name: str) -> int:
             from geoloc.model.registration import load_model
 
             if tiles is None:
-                raise FileNotFoundError(f"{args.drive}: --registration loop needs aerial tiles (--tiles DIR)")
+                raise FileNotFoundError(f"{args.drive}: --registration loop needs aerial tiles; {_NO_TILES}")
             model, info = (None, {}) if args.method == "ncc" else load_model(args.model)
             res = run_closed_loop(drive, model, TileSource(tiles), cfg, cfg.tracking,
                                   second_pass=not args.no_second_pass, method=args.method,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import builtins
 import io
+import logging
 import math
 import shutil
 from pathlib import Path
@@ -558,3 +559,28 @@ def test_open_drive_finds_the_writer_output(tmp_path):
     _write_drive(tmp_path, _writer_rig())
     drive = open_drive(tmp_path)
     assert drive.name == SEQ and len(drive.frames) == 3 and [c.name for c in drive.rig.cameras][-1] == "cam_3"
+
+
+def test_drive_with_cameras_but_no_tiles_names_the_ways_to_get_them(tmp_path, caplog):
+    from runners.cli import main
+
+    root = kf.write_kitti360(tmp_path / "k360", n=4, placeholder=True)
+    with caplog.at_level(logging.WARNING):
+        code = main(["track", str(root), "--estimator", "ekf", "--registration", "loop", "--out", str(tmp_path / "o")])
+    assert code == 1
+    for name in ("--tiles", "geoloc tiles fetch", "geoloc tiles import"):
+        assert name in caplog.text, name
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        main(["track", str(root), "--estimator", "ekf", "--out", str(tmp_path / "o2")])
+    assert "no aerial tiles" in caplog.text and "geoloc tiles fetch" in caplog.text
+
+
+def test_oxts_in_the_devkit_folder_reads_the_same(tmp_path):
+    root = kf.write_kitti360(tmp_path / "a", n=5, placeholder=True)
+    ref = read_kitti360_drive(root, SEQ)
+    (root / "data_poses_oxts" / "data_poses" / SEQ / "oxts").rename(root / "data_poses" / SEQ / "oxts")
+    moved = read_kitti360_drive(root, SEQ)
+    np.testing.assert_array_equal(moved.ground_truth.T_world_body, ref.ground_truth.T_world_body)
+    np.testing.assert_array_equal(moved.imu.accel_mps2, ref.imu.accel_mps2)
+    assert moved.anchor == ref.anchor

@@ -186,6 +186,30 @@ def test_a_road_marking_shows_in_camera_and_aerial_image_where_geometry_says(tin
     assert seen >= 1
 
 
+def test_oxts_carries_the_noisy_imu_and_reads_from_either_kitti360_folder(tmp_path):
+    """OXTS's accelerations and rates are the IMU's own (noisy) readings at the frame times, and the reader finds
+    the OXTS folder where the devkit reads it (data_poses/<seq>/oxts) as well as in the download's layout."""
+    cfg = load_simulation_config(
+        "sim/default.yaml",
+        ["seed=5", "duration_s=8", "render_every=1000", "aerial.enabled=false", "preview=false",
+         "rig.perspective_width_px=64", "rig.perspective_height_px=32", "rig.fisheye_size_px=32",
+         "sensors.lidar.n_azimuth=64"],
+    )  # fmt: skip
+    simulate_drive(tmp_path, cfg, progress=False)
+    csv_imu = read_kitti360_drive(tmp_path, SEQ, imu_source="imu_csv").imu
+    oxts = read_kitti360_drive(tmp_path, SEQ, imu_source="oxts")
+    j = np.searchsorted(csv_imu.t_s, oxts.imu.t_s - 1e-4)
+    np.testing.assert_allclose(csv_imu.t_s[j], oxts.imu.t_s, atol=1e-4)
+    np.testing.assert_allclose(oxts.imu.accel_mps2, csv_imu.accel_mps2[j], atol=1e-6)
+    np.testing.assert_allclose(oxts.imu.gyro_radps, csv_imu.gyro_radps[j], atol=1e-9)
+    assert len(oxts.imu.t_s) == len(oxts.ground_truth.t_s)  # 10 Hz
+    # the devkit's place: data_poses/<seq>/oxts (the IMU CSV left behind: the IMU is then the OXTS)
+    (tmp_path / "data_poses_oxts" / "data_poses" / SEQ / "oxts").rename(tmp_path / "data_poses" / SEQ / "oxts")
+    moved = read_kitti360_drive(tmp_path, SEQ, imu_source="auto")
+    np.testing.assert_array_equal(moved.ground_truth.T_world_body, oxts.ground_truth.T_world_body)
+    np.testing.assert_array_equal(moved.imu.accel_mps2, oxts.imu.accel_mps2)
+
+
 @pytest.mark.slow
 def test_noise_free_imu_integrates_to_the_ground_truth_after_60_s(tmp_path):
     """End to end through the files: imu.csv and OXTS ground truth read back by the KITTI-360 reader."""

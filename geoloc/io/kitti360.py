@@ -12,7 +12,9 @@ Layout (one root holds every download)::
     data_poses/<seq>/poses.txt            frame index + 3x4 row-major T_world360_pose (some frames only)
     data_poses/<seq>/cam0_to_world.txt    frame index + 4x4 T_world360_rectcam0
     data_poses_oxts/data_poses/<seq>/oxts/data/<10 digits>.txt, oxts/timestamps.txt
-    data_poses_oxts/data_poses/<seq>/imu.csv   optional, geoloc's generic IMU CSV (the simulator's 100 Hz IMU)
+                                          (or data_poses/<seq>/oxts/..., where the devkit's loader reads it)
+    data_poses_oxts/data_poses/<seq>/imu.csv   optional, geoloc's generic IMU CSV (the simulator's 100 Hz IMU),
+                                          beside oxts/; without it the IMU is the 10 Hz OXTS (the paper's setting)
 
 Frames (docs/formats/kitti.md; conventions of kitti360Scripts):
 
@@ -141,6 +143,11 @@ class Kitti360Paths:
 
     @property
     def oxts_seq_dir(self) -> Path:
+        """Where the sequence's ``oxts/`` folder is: ``data_poses/<seq>/`` (where the official devkit's loader reads
+        it) when it holds one, else ``data_poses_oxts/data_poses/<seq>/`` (the download's own layout)."""
+        devkit = self.root / "data_poses" / self.sequence
+        if (devkit / "oxts").is_dir():
+            return devkit
         return self.root / "data_poses_oxts" / "data_poses" / self.sequence
 
     @property

@@ -266,6 +266,10 @@ def _check_resume(out_dir: Path, cfg_yaml: str) -> bool:
     return True
 
 
+def _imu_period_s(imu) -> float:
+    return float(np.median(np.diff(imu.t_s))) if len(imu.t_s) > 1 else 0.0
+
+
 def simulate_drive(out_dir: str | Path, cfg: SimulationConfig, progress: bool = True) -> SimulationResult:
     """Simulates a drive and writes it (see the module docstring for the layout).
 
@@ -325,10 +329,12 @@ def simulate_drive(out_dir: str | Path, cfg: SimulationConfig, progress: bool = 
                     write_bytes_atomic(_depth_path(out_dir, cfg.sequence, name, k), _depth_png(render.depth_m))
             scan = LidarScan(frame.scan.points_lidar, frame.scan.intensity, t_k)
             writer.write_frame(k, t_k, {n: r.rgb for n, r in frame.cameras.items()}, scan)
-        # OXTS and poses at the frame rate, the IMU at its own rate: one IMU model for both
-        imu_frames = simulate_imu(gt, rig.T_body_imu, ImuNoiseConfig.noise_free())
-        writer.write_oxts(t0 + t_rel_s, T_world_body, gt.velocity_world_mps, imu_frames.accel_mps2,
-                          imu_frames.gyro_radps)  # fmt: skip
+        # OXTS and poses at the frame rate, the IMU at its own rate. OXTS's accelerations and rates are the same
+        # (noisy, biased) IMU's readings at the frame times, as a real OXTS logs its IMU at 10 Hz: instantaneous
+        # samples, not averages (the 10 Hz OXTS as the IMU, the paper's setting, gets a real IMU's errors)
+        j = np.clip(np.searchsorted(imu.t_s, t_rel_s - 0.5 * _imu_period_s(imu)), 0, len(imu.t_s) - 1)
+        writer.write_oxts(t0 + t_rel_s, T_world_body, gt.velocity_world_mps, imu.accel_mps2[j],
+                          imu.gyro_radps[j])  # fmt: skip
         writer.write_poses(np.arange(len(t_rel_s)), T_world_body)
         writer.write_imu_csv(type(imu)(imu.t_s + t0, imu.accel_mps2, imu.gyro_radps))
 
