@@ -37,13 +37,11 @@ import numpy as np
 from geoloc.aerial import TileSource
 from geoloc.calibration import CalibratedRegistration, CalibrationConfig, calibrate_volume
 from geoloc.config import load_config
-from geoloc.estimation.gating import chi2_quantile
-from geoloc.estimation.interface import EstimationError, Estimator, InitialState, Trajectory
+from geoloc.estimation.interface import Estimator, InitialState, Trajectory
 from geoloc.geo import LocalFrame
-from geoloc.geometry import compose_xy_yaw, inv_T, relative_xy_yaw
-from geoloc.odometry import LidarOdometryConfig, scan_odometry
+from geoloc.odometry import LidarOdometryConfig
 from geoloc.progress import progress_bar
-from geoloc.types import Drive, Frame, ImuSamples, LidarScan, PoseMeasurement, RelativeMotion
+from geoloc.types import Drive, Frame, ImuSamples, LidarScan, LiveFrame, PoseMeasurement, RelativeMotion
 
 if TYPE_CHECKING:  # geoloc.model imports torch; the configs here load without it (the CLI starts fast)
     from geoloc.model.config import ModelConfig
@@ -201,6 +199,7 @@ class TrackingResult:
         motions: the relative motions (lidar odometry) the estimator was given.
         motion_failures: (t_s, why) of every frame whose odometry gave no motion.
         odometry_s: time spent in lidar odometry (reading the scans included).
+        latencies_s: per frame, the wall time from the frame to the answer (registration, odometry, update).
     """
 
     causal: Trajectory
@@ -211,6 +210,7 @@ class TrackingResult:
     motions: tuple[RelativeMotion, ...] = ()
     motion_failures: tuple[tuple[float, str], ...] = ()
     odometry_s: float = 0.0
+    latencies_s: tuple[float, ...] = ()
 
     @property
     def measurements(self) -> tuple[PoseMeasurement, ...]:
@@ -234,6 +234,8 @@ class TrackingResult:
             "motions": len(self.motions),
             "motion_failures": len(self.motion_failures),
             "seconds_per_odometry": self.odometry_s / max(len(self.motions) + len(self.motion_failures), 1),
+            "latency_mean_s": float(np.mean(self.latencies_s)) if self.latencies_s else None,
+            "latency_p95_s": float(np.percentile(self.latencies_s, 95)) if self.latencies_s else None,
         }
 
 
@@ -288,7 +290,14 @@ class FrameRegistrar:
         self.window = FrameWindow(acc_s, model_cfg.accumulate_max_frames)
         self._scan: tuple[int, LidarScan] | None = None  # the last frame's scan: registration and odometry read it
 
-    def load_scan(self, frame: Frame) -> LidarScan:
+    @classmethod
+    def live(cls, model: RegistrationModel, rig, anchor, tiles: TileSource, cfg: TrackingConfig | None = None,
+             device: str = "cpu") -> FrameRegistrar:  # fmt: skip
+        """A registrar for live frames of a vehicle with this rig (:class:`geoloc.types.Rig`) and geo anchor
+        (the origin of its local world frame, :class:`geoloc.geo.GeoAnchor`), with the learned model."""
+        return cls(model, model.cfg, Drive(name="live", rig=rig, anchor=anchor), tiles, cfg, device=device)
+
+    def load_scan(self, frame: Frame | LiveFrame) -> LidarScan:
         """The frame's lidar scan, read once for both its registration and the loop's lidar odometry.
 
         Raises:
@@ -304,10 +313,10 @@ class FrameRegistrar:
         from geoloc.model.lifting import prepare_ground
 
         cfg = (self.wide if wide else self.normal).cfg
-        if frame.scan_path is None or not frame.image_paths:
+        if not frame.has_scan or not frame.cameras:
             return f"missing {', '.join(frame.missing) or 'sensor data'}"
         try:
-            images = {name: frame.load_image(name) for name in frame.image_paths}
+            images = {name: frame.load_image(name) for name in frame.cameras}
             ground = prepare_ground(
                 images, self.load_scan(frame), self.drive.rig, reach_m=cfg.reach_m, target_pixels=cfg.ground_pixels,
                 voxel_m=cfg.voxel_m, max_points=cfg.max_points, rng=np.random.default_rng(frame.index),
@@ -384,11 +393,6 @@ def registration_frames(drive: Drive, t0_s: float, every_n: int) -> list[Frame]:
     return frames[:: max(1, int(every_n))]
 
 
-def _position_sigma_m(cov_xy_yaw: np.ndarray) -> float:
-    w = np.linalg.eigvalsh(0.5 * (cov_xy_yaw[:2, :2] + cov_xy_yaw[:2, :2].T))
-    return float(math.sqrt(max(float(w.max()), 0.0)))
-
-
 def track(
     estimator: Estimator,
     imu: ImuSamples,
@@ -399,7 +403,8 @@ def track(
     extra_epochs_t_s: np.ndarray | None = None,
     progress: bool = False,
 ) -> TrackingResult:
-    """Runs the closed loop of one estimator over a drive.
+    """Runs the closed loop of one estimator over a recorded drive: the drive's data pushed into a
+    :class:`geoloc.streaming.StreamingTracker` as a vehicle would push it.
 
     Args:
         estimator: any estimator (it is initialised here).
@@ -417,130 +422,20 @@ def track(
     Raises:
         EstimationError: the estimator failed (as :func:`geoloc.estimation.interface.run_estimator`).
     """
+    from geoloc.streaming import StreamingTracker
+
     t_start = time.perf_counter()
-    lost_cfg = registrar.cfg.lost
     by_time = {float(f.t_s): f for f in frames if f.t_s > t0_s}
     epochs = np.array(sorted(by_time), np.float64)
     if extra_epochs_t_s is not None:
         epochs = np.unique(np.concatenate([epochs, np.asarray(extra_epochs_t_s, np.float64)]))
     epochs = epochs[epochs > t0_s]
-    wide_sigma_m = lost_cfg.wide_search_radius_m / 3.0
-    wide_sigma_rad = math.radians(lost_cfg.wide_max_rotation_deg) / 3.0
-    floor = registrar.cfg.prior_floor_cov()
-    estimator.initialize(t0_s, initial)
-    j = int(np.searchsorted(imu.t_s, t0_s, side="left"))
-    records: list[RegistrationRecord] = []
-    events: list[TrackEvent] = []
-    lost, rejections = False, 0
-    nis: list[tuple[float, int]] = []  # (NIS, measured degrees of freedom) of the recent accepted registrations
-    recent: list[bool] = []  # rejected or not, the last nis_window registrations (not skipped, not while lost)
-    odometry, growth, last = None, np.zeros((3, 3)), None  # the predicted motion chained between registrations
-    odo_cfg = registrar.cfg.odometry
-    use_odometry = odo_cfg.enabled and estimator.measures_motion and registrar.drive.rig is not None
-    motions: list[RelativeMotion] = []
-    motion_failures: list[tuple[float, str]] = []
-    odometry_s, scan_prev = 0.0, None  # (t_s, points) of the last registered frame's scan
+    tracker = StreamingTracker(estimator, registrar, initial, t0_s)
+    tracker.push_imu(imu)
     for t in progress_bar(epochs, desc=f"track {estimator.name}", unit="epoch", enabled=progress, leave=False):
-        k = int(np.searchsorted(imu.t_s, t, side="right"))
-        if k > j:
-            estimator.add_imu(imu.rows(j, k))
-            j = k
-        m = None
         frame = by_time.get(float(t))
-        if frame is not None:
-            pred = estimator.predict(float(t))
-            sigma_m = _position_sigma_m(pred.cov_xy_yaw)
-            why = None
-            if sigma_m > lost_cfg.max_position_sigma_m:
-                why = f"position sigma {sigma_m:.1f} m"
-            elif rejections >= lost_cfg.max_rejections:
-                why = f"{rejections} registrations rejected in a row"
-            elif len(recent) >= lost_cfg.nis_window and 2 * sum(recent) > len(recent):
-                why = f"{sum(recent)} of the last {len(recent)} registrations rejected"
-            elif len(nis) >= lost_cfg.nis_window:
-                total, dof = sum(v for v, _ in nis), sum(d for _, d in nis)
-                limit = chi2_quantile(lost_cfg.nis_probability, dof)
-                if total > limit:
-                    why = f"registrations inconsistent: NIS {total:.1f} over {len(nis)} (dof {dof}) > {limit:.1f}"
-            if not lost and why is not None:
-                lost = True
-                nis.clear()
-                recent.clear()
-                events.append(TrackEvent(float(t), "lost", why))
-                log.info("%s: lost track at t=%.2f s (%s)", estimator.name, t, why)
-            prior_cov = np.array(pred.cov_xy_yaw, np.float64) + floor
-            if lost:  # the prediction is not to be trusted: widen the prior's window to the wide search
-                prior_cov = prior_cov + np.diag([wide_sigma_m**2, wide_sigma_m**2, wide_sigma_rad**2])
-            if last is None:
-                odometry = np.array(pred.xy_yaw, np.float64)
-            else:
-                odometry = compose_xy_yaw(odometry, relative_xy_yaw(last.xy_yaw, pred.xy_yaw))
-                d = np.asarray(pred.cov_xy_yaw) - np.asarray(last.cov_xy_yaw)
-                w, V = np.linalg.eigh(0.5 * (d + d.T))
-                growth = growth + (V * np.clip(w, 0.0, None)) @ V.T
-            rec = registrar.register(frame, pred.xy_yaw, prior_cov, lost, odometry, growth)
-            records.append(rec)
-            c = rec.calibrated
-            if c is not None and not lost and rec.status == "accepted":
-                nis.append((c.mahalanobis_sq, max(1, 3 - c.unmeasured)))
-                del nis[: -lost_cfg.nis_window]
-            if rec.status != "skipped" and not lost:
-                recent.append(rec.status == "rejected")
-                del recent[: -lost_cfg.nis_window]
-            if rec.status == "skipped":
-                log.warning("%s: frame %d not registered: %s", estimator.name, frame.index, rec.reason)
-            elif rec.status == "rejected":
-                rejections += 1
-            else:
-                rejections = 0
-                m = rec.measurement
-                if lost:
-                    lost = False
-                    nis.clear()
-                    events.append(TrackEvent(float(t), "recovered", "registration accepted"))
-                    log.info("%s: recovered at t=%.2f s", estimator.name, t)
-        scan = None
-        if frame is not None and use_odometry:
-            t1 = time.perf_counter()
-            scan = _read_points(registrar, frame)
-            if scan_prev is not None and scan is not None and last is not None:
-                motion = scan_odometry(scan_prev[1], scan, scan_prev[0], float(t), registrar.drive.rig.T_body_lidar,
-                                       inv_T(last.T_world_body) @ pred.T_world_body, odo_cfg)  # fmt: skip
-                if isinstance(motion, RelativeMotion):
-                    estimator.add_motion(motion)
-                    motions.append(motion)
-                else:
-                    motion_failures.append((float(t), motion))
-                    log.debug("%s: no lidar odometry to t=%.2f s: %s", estimator.name, t, motion)
-            odometry_s += time.perf_counter() - t1
-        try:
-            state = estimator.step(float(t), m)
-        except (RuntimeError, np.linalg.LinAlgError) as e:
-            raise EstimationError(f"{estimator.name}: failed at the epoch t={t:.3f} s: {e}") from e
-        if not np.isfinite(state.T_world_body).all():
-            raise EstimationError(f"{estimator.name}: non-finite state at the epoch t={t:.3f} s")
-        if frame is not None:
-            last = state
-            if use_odometry:
-                scan_prev = None if scan is None else (float(t), scan)
-                estimator.mark_motion_anchor()
-    return TrackingResult(
-        causal=estimator.causal_trajectory(),
-        final=estimator.final_trajectory(),
-        records=tuple(records),
-        events=tuple(events),
-        wall_s=time.perf_counter() - t_start,
-        motions=tuple(motions),
-        motion_failures=tuple(motion_failures),
-        odometry_s=odometry_s,
-    )
-
-
-def _read_points(registrar: FrameRegistrar, frame: Frame) -> np.ndarray | None:
-    """The frame's lidar points (lidar frame, (N, 3)), or None when the scan is missing or unreadable."""
-    if frame.scan_path is None:
-        return None
-    try:
-        return registrar.load_scan(frame).points_lidar
-    except (OSError, ValueError, KeyError):
-        return None
+        if frame is None:
+            tracker.advance(float(t))
+        else:
+            tracker.push_frame(frame)
+    return replace(tracker.result(), wall_s=time.perf_counter() - t_start)

@@ -27,6 +27,7 @@ __all__ = [
     "PoseMeasurement",
     "RelativeMotion",
     "Frame",
+    "LiveFrame",
     "Drive",
 ]
 
@@ -456,6 +457,54 @@ class Frame:
         if self.scan_path is None or self.scan_loader is None:
             raise KeyError(f"frame {self.index}: no lidar scan (missing: {self.missing})")
         return self.scan_loader(self.scan_path, self.t_s)
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """Names of the cameras with an image."""
+        return tuple(self.image_paths)
+
+    @property
+    def has_scan(self) -> bool:
+        return self.scan_path is not None
+
+
+@dataclass(frozen=True, eq=False)
+class LiveFrame:
+    """A capture in memory, as a vehicle's software hands it over (the interface of :class:`Frame`).
+
+    Attributes:
+        index: frame number (for records and messages).
+        t_s: timestamp, seconds (the clock of the IMU samples).
+        images: camera name (as in the rig) -> uint8 RGB image, shape (H, W, 3), or (H, W) grey.
+        scan: the lidar scan, or None.
+    """
+
+    index: int
+    t_s: float
+    images: Mapping[str, np.ndarray] = field(default_factory=dict)
+    scan: LidarScan | None = None
+
+    @property
+    def missing(self) -> tuple[str, ...]:
+        return () if self.scan is not None else ("lidar",)
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        return tuple(self.images)
+
+    @property
+    def has_scan(self) -> bool:
+        return self.scan is not None
+
+    def load_image(self, camera: str) -> np.ndarray:
+        if camera not in self.images:
+            raise KeyError(f"frame {self.index}: no image for camera {camera!r}")
+        return np.asarray(self.images[camera])
+
+    def load_scan(self) -> LidarScan:
+        if self.scan is None:
+            raise KeyError(f"frame {self.index}: no lidar scan")
+        return self.scan
 
 
 @dataclass(frozen=True, eq=False)

@@ -238,3 +238,56 @@ def test_lost_from_its_own_consistency(sim_root):
     assert not runs["2 outliers in 5"].events, runs["2 outliers in 5"].events
     assert runs["2 outliers in 5"].counts()["rejected"] >= 2
     assert not runs["truth"].events
+
+
+def test_streaming_tracker_live_frames_answer_as_the_drive_loop(sim_root, model):
+    """A vehicle pushing IMU chunks and in-memory frames gets the same poses as track() on the recorded drive,
+    each with latitude, longitude, bearing and sigmas through the anchor, and its latency."""
+    from geoloc.geo import LocalFrame, yaw_rad_to_bearing_deg
+    from geoloc.streaming import StreamingTracker
+    from geoloc.types import ImuSamples, LiveFrame
+
+    drive, ref = run_loop(sim_root, model)
+    gt = drive.ground_truth
+    t0 = float(gt.t_s[0])
+    x, y, yaw = gt.xy_yaw[0]
+    vel = (gt.T_world_body[1, :3, 3] - gt.T_world_body[0, :3, 3]) / (gt.t_s[1] - gt.t_s[0])
+    initial = InitialState(T_from_xy_yaw(x, y, yaw, float(gt.T_world_body[0, 2, 3])),
+                           np.diag([1.0, 1.0, math.radians(1.0) ** 2]), vel, 0.5)  # fmt: skip
+    est = EkfEstimator(load_config(EkfConfig, "estimators/ekf.yaml"), drive.rig.T_body_imu)
+    cfg = load_tracking_config()
+    registrar = FrameRegistrar.live(model, drive.rig, drive.anchor, TileSource(sim_root / "aerial"), cfg)
+    tracker = StreamingTracker(est, registrar, initial, t0)
+    frames = {float(f.t_s): f for f in registration_frames(drive, t0, cfg.register_every_n)}
+    epochs = np.unique(np.concatenate([list(frames), gt.t_s]))
+    epochs = epochs[epochs > t0]
+    imu, j = drive.imu, 0
+    outs = []
+    for t in epochs:
+        k = int(np.searchsorted(imu.t_s, t, side="right"))
+        for a in range(j, k, 7):  # the IMU as it arrives, in small chunks
+            b = min(a + 7, k)
+            tracker.push_imu(ImuSamples(imu.t_s[a:b], imu.accel_mps2[a:b], imu.gyro_radps[a:b]))
+        j = k
+        f = frames.get(float(t))
+        if f is None:
+            tracker.advance(float(t))
+            continue
+        live = LiveFrame(f.index, f.t_s, {c: f.load_image(c) for c in f.cameras}, f.load_scan())
+        outs.append(tracker.push_frame(live))
+    res = tracker.result()
+    np.testing.assert_allclose(res.causal.T_world_body, ref.causal.T_world_body, atol=1e-9)
+    assert [r.status for r in res.records] == [r.status for r in ref.records]
+    local = LocalFrame(drive.anchor)
+    for out in outs:
+        lat, lon = local.to_geo(*out.T_world_body[:2, 3])
+        assert out.lat_deg == pytest.approx(float(lat), abs=1e-12) and out.lon_deg == pytest.approx(float(lon))
+        yaw = math.atan2(out.T_world_body[1, 0], out.T_world_body[0, 0])
+        assert out.bearing_deg == pytest.approx(float(yaw_rad_to_bearing_deg(yaw)))
+        assert out.sigma_east_m == pytest.approx(math.sqrt(out.cov_xy_yaw[0, 0]))
+        assert out.latency_s > 0 and out.registration is not None
+    assert res.counts()["latency_mean_s"] > 0
+    with pytest.raises(ValueError, match="not after the last epoch"):
+        tracker.push_frame(live)
+    with pytest.raises(ValueError, match="not after the last pushed"):
+        tracker.push_imu(ImuSamples(np.array([t0 + 0.5]), imu.accel_mps2[:1], imu.gyro_radps[:1]))
