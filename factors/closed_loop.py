@@ -175,8 +175,11 @@ def run_closed_loop(
             elapsed = time.perf_counter() - t0
             for r in again:
                 counts = {"registrations": len(second), "accepted": len(meas)}
-                runs.append(replace(r, label="batch_2nd_pass", runtime_s=elapsed,
-                                    trajectory=replace(r.trajectory, label="batch_2nd_pass"),
+                relabel = {"label": "batch_2nd_pass"}  # one name per row: in tables, files and legends
+                runs.append(replace(r, **relabel, runtime_s=elapsed, trajectory=replace(r.trajectory, **relabel),
+                                    metrics=None if r.metrics is None else replace(r.metrics, **relabel),
+                                    metrics_held_out=None if r.metrics_held_out is None
+                                    else replace(r.metrics_held_out, **relabel),
                                     extra={**r.extra, "registration": counts}))  # fmt: skip
     return ClosedLoopResult(inputs, tuple(runs), loops, second)
 

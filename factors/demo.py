@@ -31,33 +31,51 @@ log = logging.getLogger(__name__)
 DEMO_SEED = 4001
 
 
-def draw_registration(registrar, record, path: Path) -> Path:
-    """Pictures one registration of the loop (the frame of ``record`` at its prior): aerial crop, aerial
-    features, lifted ground features, best score over rotations, the truth marked."""
+def draw_registration(registrar, records, path: Path, offset_m: float = 8.0, offset_deg: float = 5.0) -> Path:
+    """Pictures a typical registration: the accepted frame of the loop with the median error, registered again
+    from a prior moved off the truth as ``geoloc register`` moves it (uniform within ``offset_m`` and
+    ``offset_deg``, seeded by the frame): aerial crop at the prior, aerial features, lifted ground features, best
+    score over rotations with the truth and the registration marked."""
     import torch
 
-    from geoloc.geometry import rot_z
+    from geoloc.geometry import rot_z, wrap_angle_rad
+    from geoloc.model.drive_registration import draw_prior
     from geoloc.model.registration import aerial_batch, ground_batch
     from geoloc.plots import plot_registration
 
     drive, reg = registrar.drive, registrar.normal
+    gt = drive.ground_truth
+
+    def truth_of(t_s: float) -> np.ndarray:
+        return gt.xy_yaw[int(np.argmin(np.abs(gt.t_s - t_s)))]
+
+    errors = [float(np.linalg.norm(r.calibrated.xy_yaw[:2] - truth_of(r.t_s)[:2])) for r in records]
+    record = records[int(np.argsort(errors)[len(errors) // 2])]
     frame = next(f for f in drive.frames if f.index == record.frame)
-    prior = record.prior_xy_yaw
-    ground, crop = registrar.prepare(frame, prior)
+    truth = truth_of(frame.t_s)
+    prior = draw_prior(truth, offset_m, offset_deg, np.random.default_rng([0, frame.index]))
+    prepared = registrar.prepare(frame, prior)
+    if isinstance(prepared, str):
+        raise ValueError(f"frame {frame.index}: cannot picture its registration: {prepared}")
+    ground, crop = prepared
     vol = reg.volume(ground, crop)
+    result = reg.register(ground, crop, prior)
     aerial, _ = aerial_batch([crop])
     with torch.inference_mode():
         fa, grid, gvalid = reg.model.feature_views(aerial[0], ground_batch(ground))
-    gt = drive.ground_truth
-    j = int(np.argmin(np.abs(gt.t_s - frame.t_s)))
-    d = gt.xy_yaw[j, :2] - prior[:2]
-    fwd_left = rot_z(float(prior[2]))[:2, :2].T @ d
-    title = f"frame {frame.index}: prior {np.linalg.norm(d):.1f} m from the truth"
-    if record.calibrated is not None:
-        title += f", registration {np.linalg.norm(record.calibrated.xy_yaw[:2] - gt.xy_yaw[j, :2]):.2f} m"
+    R_prior = rot_z(float(prior[2]))[:2, :2]
+    fwd_left = R_prior.T @ (truth[:2] - prior[:2])
+    est_fwd_left = R_prior.T @ (np.asarray(result.xy_yaw[:2]) - prior[:2])
+    dyaw = math.degrees(float(wrap_angle_rad(prior[2] - truth[2])))
+    err_m = float(np.linalg.norm(np.asarray(result.xy_yaw[:2]) - truth[:2]))
+    err_deg = math.degrees(abs(float(wrap_angle_rad(result.xy_yaw[2] - truth[2]))))
+    off_m = float(np.linalg.norm(truth[:2] - prior[:2]))
+    title = (f"frame {frame.index}: prior {off_m:.1f} m and {abs(dyaw):.1f} deg off the truth (uniform within "
+             f"{offset_m:g} m, {offset_deg:g} deg); registered {err_m:.2f} m, {err_deg:.1f} deg off")  # fmt: skip
     return plot_registration(
         crop.image, fa.numpy(), crop.valid, grid.numpy(), gvalid.numpy(), vol.scores[0].numpy(),
         vol.valid[0].numpy(), reg.cfg.mpp, path, title=title, truth_offset_m=(float(fwd_left[0]), float(fwd_left[1])),
+        estimate_offset_m=(float(est_fwd_left[0]), float(est_fwd_left[1])),
     )  # fmt: skip
 
 
@@ -124,7 +142,7 @@ def run_demo(
     accepted = [r for r in loop.records if r.status == "accepted"]
     if accepted:
         registrar = FrameRegistrar(model, model.cfg, drive, tiles, cfg.tracking)
-        draw_registration(registrar, accepted[len(accepted) // 2], out / "registration.png")
+        draw_registration(registrar, accepted, out / "registration.png")
     result["wall_s"] = {"simulation": t_sim, "tracking": t_track, "total": time.perf_counter() - t0}
     from geoloc.io.atomic import write_json_atomic
 

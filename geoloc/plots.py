@@ -19,7 +19,14 @@ from geoloc.io.atomic import atomic_path
 from geoloc.metrics import TrajectoryMetrics
 from geoloc.types import PoseMeasurement, PoseSeries
 
-__all__ = ["plot_trajectories", "plot_errors", "plot_comparison", "plot_on_aerial", "plot_registration"]
+__all__ = [
+    "plot_trajectories",
+    "plot_errors",
+    "split_far_off",
+    "plot_comparison",
+    "plot_on_aerial",
+    "plot_registration",
+]
 
 _GT_STYLE = {"color": "black", "lw": 2.0, "alpha": 0.6, "label": "ground truth"}
 
@@ -56,9 +63,11 @@ def _draw_trajectories(
     ax.legend(loc="best", fontsize=8)
 
 
-def _draw_errors(ax_ape, ax_yaw, metrics: Sequence[TrajectoryMetrics], log_scale: bool) -> None:
+def _draw_errors(ax_ape, ax_yaw, metrics: Sequence[TrajectoryMetrics], log_scale: bool, t0_s: float | None = None):
+    if t0_s is None:
+        t0_s = metrics[0].t_s[0] if metrics and len(metrics[0].t_s) else 0.0
     for m in metrics:
-        t = m.t_s - (metrics[0].t_s[0] if len(metrics[0].t_s) else 0.0)
+        t = m.t_s - t0_s
         ax_ape.plot(t, m.ape_m, lw=1.0, label=f"{m.label} (mean {m.ape_mean_m:.2f} m)")
         if ax_yaw is not None:
             ax_yaw.plot(t, m.yaw_error_deg, lw=1.0, label=m.label)
@@ -101,6 +110,18 @@ def plot_trajectories(
     return _save(fig, path, dpi)
 
 
+def split_far_off(metrics: Sequence[TrajectoryMetrics], ratio: float = 20.0):
+    """(near, far): the rows whose largest position error exceeds ``ratio`` times the median of the rows' largest
+    errors go to ``far`` (e.g. IMU-only dead reckoning, kilometres off), so that they do not flatten the others."""
+    peaks = np.array([np.nanmax(m.ape_m) if len(m.ape_m) else 0.0 for m in metrics])
+    if len(metrics) < 2:
+        return list(metrics), []
+    ref = float(np.median(peaks))
+    far = [m for m, p in zip(metrics, peaks, strict=True) if ref > 0 and p > ratio * ref]
+    near = [m for m in metrics if all(m is not f for f in far)]
+    return (near, far) if near else (list(metrics), [])
+
+
 def plot_errors(
     metrics: Sequence[TrajectoryMetrics],
     path: str | os.PathLike,
@@ -108,11 +129,26 @@ def plot_errors(
     log_scale: bool = False,
     dpi: int = 120,
 ) -> Path:
-    """Position error (top) and yaw error (bottom) over time, one line per estimator."""
-    fig = Figure(figsize=(9, 6))
-    ax1 = fig.add_subplot(2, 1, 1)
-    ax2 = fig.add_subplot(2, 1, 2, sharex=ax1)
-    _draw_errors(ax1, ax2, metrics, log_scale)
+    """Position error (top) and yaw error (bottom) over time, one line per estimator; rows far off the others'
+    scale (:func:`split_far_off`) get a panel of their own above, with its own axis."""
+    near, far = split_far_off(metrics)
+    t0 = metrics[0].t_s[0] if metrics and len(metrics[0].t_s) else 0.0
+    fig = Figure(figsize=(9, 8.5 if far else 6))
+    if far:
+        grid = fig.add_gridspec(3, 1, height_ratios=(0.7, 1.0, 1.0))
+        ax0 = fig.add_subplot(grid[0])
+        for m in far:
+            ax0.plot(m.t_s - t0, m.ape_m, lw=1.0, color="0.35", label=f"{m.label} (mean {m.ape_mean_m:.1f} m)")
+        ax0.set_ylabel("position error [m]")
+        ax0.set_title("far off the others (own scale)", fontsize=9)
+        ax0.grid(True, alpha=0.3)
+        ax0.legend(loc="best", fontsize=8)
+        ax1 = fig.add_subplot(grid[1], sharex=ax0)
+        ax2 = fig.add_subplot(grid[2], sharex=ax0)
+    else:
+        ax1 = fig.add_subplot(2, 1, 1)
+        ax2 = fig.add_subplot(2, 1, 2, sharex=ax1)
+    _draw_errors(ax1, ax2, near, log_scale, t0)
     if title:
         fig.suptitle(title)
     return _save(fig, path, dpi)
@@ -203,6 +239,7 @@ def plot_registration(
     path: str | os.PathLike,
     title: str = "",
     truth_offset_m: tuple[float, float] | None = None,
+    estimate_offset_m: tuple[float, float] | None = None,
     dpi: int = 130,
 ) -> Path:
     """One registration: the aerial crop (heading up), its features, the lifted ground features and the scores.
@@ -214,7 +251,8 @@ def plot_registration(
         mpp: metres per pixel.
         path: output image.
         title: figure title.
-        truth_offset_m: (forward, left) of the true pose from the crop centre, marked on the score map.
+        truth_offset_m: (forward, left) of the true pose from the crop centre (the prior), marked on the score map.
+        estimate_offset_m: (forward, left) of the registration's estimate, marked too.
         dpi: resolution.
     """
     fa_rgb, basis = _pca_rgb(aerial_features, aerial_valid)
@@ -235,9 +273,13 @@ def plot_registration(
     axes[3].set_title("best score over rotations")
     axes[3].set_xlabel("left [m]")
     axes[3].set_ylabel("forward [m]")
+    axes[3].plot(0.0, 0.0, "o", ms=7, mfc="none", mec="white", mew=1.5, label="prior (crop centre)")
     if truth_offset_m is not None:
         axes[3].plot(truth_offset_m[1], truth_offset_m[0], "r+", ms=14, mew=2, label="truth")
-        axes[3].legend(loc="lower right", fontsize=8)
+    if estimate_offset_m is not None:
+        axes[3].plot(estimate_offset_m[1], estimate_offset_m[0], "x", color="orange", ms=10, mew=2,
+                     label="registration")  # fmt: skip
+    axes[3].legend(loc="lower right", fontsize=8)
     fig.colorbar(im, ax=axes[3], fraction=0.046)
     for ax in axes[:3]:
         ax.set_xticks([])

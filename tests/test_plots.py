@@ -61,3 +61,18 @@ def test_plot_on_aerial_and_registration(tmp_path, runs):
     np.testing.assert_allclose(rgb_g[5, 5], rgb_a[0, 0])
     rgb_g, _ = _pca_rgb(grid, gvalid, basis)
     assert (rgb_g[~gvalid] == 0).all()
+
+
+def test_a_row_far_off_gets_its_own_panel(tmp_path, runs):
+    from dataclasses import replace
+
+    from geoloc.plots import split_far_off
+
+    _, _, _, metrics = runs
+    far_row = replace(metrics[0], ape_m=metrics[0].ape_m * 0 + 3000.0, label="imu_only")
+    near = [replace(metrics[1], label=f"ekf{i}") for i in range(3)]
+    n, f = split_far_off([far_row, *near])
+    assert [m.label for m in f] == ["imu_only"] and [m.label for m in n] == ["ekf0", "ekf1", "ekf2"]
+    assert split_far_off(near) == (near, [])
+    assert split_far_off([far_row]) == ([far_row], [])
+    assert _is_png(plot_errors([far_row, *near], tmp_path / "err.png"))
