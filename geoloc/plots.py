@@ -202,6 +202,7 @@ def plot_on_aerial(
     ax = fig.add_subplot(1, 1, 1)
     ax.imshow(image, extent=extent_m, origin="upper", interpolation="bilinear")
     _draw_trajectories(ax, ground_truth, estimates)
+    ax.set_aspect("equal", adjustable="box")  # fixed limits: the box adapts (datalim would fight the limits)
     ax.set_xlim(extent_m[0], extent_m[1])
     ax.set_ylim(extent_m[2], extent_m[3])
     if title:

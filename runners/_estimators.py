@@ -157,12 +157,15 @@ def run_command(args, cfg: RunConfigs, command: str, json_name: str) -> int:
         if mode == "loop":
             from factors.closed_loop import run_closed_loop, write_motions, write_registrations
             from geoloc.aerial import TileSource
+            from geoloc.aerial.coverage import require_tiles_cover
             from geoloc.model.registration import load_model
 
             if tiles is None:
                 raise FileNotFoundError(f"{args.drive}: --registration loop needs aerial tiles; {_NO_TILES}")
+            source = TileSource(tiles)
+            require_tiles_cover(source, drive)  # imagery of another place: stop before any work
             model, info = (None, {}) if args.method == "ncc" else load_model(args.model)
-            res = run_closed_loop(drive, model, TileSource(tiles), cfg, cfg.tracking,
+            res = run_closed_loop(drive, model, source, cfg, cfg.tracking,
                                   second_pass=not args.no_second_pass, method=args.method,
                                   progress=not args.no_progress)  # fmt: skip
             inputs, runs = res.inputs, list(res.runs)

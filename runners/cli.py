@@ -12,6 +12,7 @@ import importlib
 import logging
 import pkgutil
 import sys
+import warnings
 
 import runners
 
@@ -45,6 +46,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0 if args.command is None else 2
     log = logging.getLogger("geoloc")
+    # warnings (a reader's missing-frame policy, a library's) go through the log like every other message: one
+    # line, no source line
+    warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: log.warning("%s", message)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

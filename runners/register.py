@@ -6,6 +6,7 @@ import logging
 from pathlib import Path
 
 from geoloc.aerial import TileSource
+from geoloc.aerial.coverage import require_tiles_cover
 from geoloc.io.drive import open_drive
 from geoloc.io.run_folder import output_folder
 from geoloc.model.drive_registration import register_drive, write_registration_outputs
@@ -64,6 +65,8 @@ def _register(args, out: Path) -> dict:
     tiles_dir = Path(args.tiles) if args.tiles else Path(args.drive) / "aerial"
     if not (tiles_dir / "layout.json").is_file():
         raise ValueError(f"{tiles_dir}: no aerial tile folder (layout.json); name one with --tiles")
+    tiles = TileSource(tiles_dir)
+    require_tiles_cover(tiles, drive)  # imagery of another place: stop before any work
     if args.method == "ncc" and args.model is None:  # NCC uses only the sizes: the shipped model's, or defaults
         model, info = load_model("untrained")
     else:
@@ -71,7 +74,7 @@ def _register(args, out: Path) -> dict:
     model_name = args.model or str(default_model_path())
     registrator = Registrator(model if args.method == "learned" else None, model.cfg, args.method, device=args.device)
     reg = register_drive(
-        drive, TileSource(tiles_dir), registrator, args.every_n, args.prior_offset_m, args.prior_offset_deg,
+        drive, tiles, registrator, args.every_n, args.prior_offset_m, args.prior_offset_deg,
         args.seed, progress=not args.no_progress,
         info={"model": model_name if args.method == "learned" else None, "model_info": info},
         accumulate_s=model.cfg.accumulate_s if args.accumulate_s is None else args.accumulate_s,

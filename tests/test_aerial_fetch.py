@@ -4,6 +4,7 @@ tiles, failing some requests (429, 503, a cut connection, a permanent 500), and 
 from __future__ import annotations
 
 import http.server
+import logging
 import math
 import threading
 import urllib.parse
@@ -328,3 +329,39 @@ def test_cli_fetch_along_a_drive(server, tmp_path):
         plan_server.stop()
     assert code == 1  # a tile could not be fetched: listed, exit 1
     assert "HTTP 500" in (tmp_path / "t2" / "fetch_report.json").read_text()
+
+
+def test_bad_fetch_input_is_named(tmp_path, caplog):
+    with pytest.raises(ValueError, match=r"needs \{z\}"):
+        TileServer("http://127.0.0.1:1/{x}/{y}.png")
+    with pytest.raises(ValueError, match="http"):
+        TileServer("ftp://127.0.0.1/{z}/{x}/{y}.png")
+    with pytest.raises(ValueError, match="layer"):
+        TileServer("http://127.0.0.1:1/wms", "wms")
+    with caplog.at_level(logging.ERROR):
+        code = cli_main(["tiles", "fetch", "--url", "http://127.0.0.1:1/{z}/{x}/{y}.png", "--bbox", "49.1,8.3,49.0,8.4",
+                         "--out", str(tmp_path / "t")])  # fmt: skip
+    assert code == 1 and "--bbox" in caplog.text and "south < north" in caplog.text
+    assert not (tmp_path / "t").exists()
+
+
+def test_a_server_answering_html_is_reported(tmp_path):
+    class Html(_Handler):
+        def do_GET(self):
+            body = b"<!DOCTYPE html><html><body>Please log in</body></html>"
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Html)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    try:
+        url = f"http://127.0.0.1:{httpd.server_address[1]}/{{z}}/{{x}}/{{y}}.png"
+        report = fetch_tiles(TileServer(url), [(1, 1)], tmp_path / "t", 2, config=FAST, progress=False)
+    finally:
+        httpd.shutdown()
+        httpd.server_close()
+    assert len(report.failed) == 1 and "text/html instead of an image" in report.failed[0][2]
+    assert "Please log in" in report.failed[0][2] and report.requests == 1

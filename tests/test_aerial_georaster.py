@@ -204,3 +204,13 @@ def test_real_massgis_jpeg_with_world_file(tmp_path):
     (du, dv), _ = cv2.phaseCorrelate(ga, gb)
     assert np.hypot(du, dv) < 0.3  # the centre where pyproj puts it, to a third of a pixel (0.15 m)
     assert np.corrcoef(ga.ravel(), gb.ravel())[0, 1] > 0.97
+
+
+def test_geotiff_without_crs_is_named(tmp_path):
+    img = _marker_image()
+    with rasterio.open(tmp_path / "nocrs.tif", "w", driver="GTiff", width=SIZE, height=SIZE, count=3, dtype="uint8",
+                       transform=Affine(0.3, 0, 1000, 0, -0.3, 2000)) as ds:  # fmt: skip
+        ds.write(np.moveaxis(img, -1, 0))
+    with pytest.raises(ValueError, match=r"nocrs\.tif: the file has no CRS.*--crs"):
+        read_georaster(tmp_path / "nocrs.tif")
+    assert read_georaster(tmp_path / "nocrs.tif", crs="EPSG:25832").crs == CRS.from_epsg(25832)

@@ -584,3 +584,32 @@ def test_oxts_in_the_devkit_folder_reads_the_same(tmp_path):
     np.testing.assert_array_equal(moved.ground_truth.T_world_body, ref.ground_truth.T_world_body)
     np.testing.assert_array_equal(moved.imu.accel_mps2, ref.imu.accel_mps2)
     assert moved.anchor == ref.anchor
+
+
+def test_reader_warnings_go_through_the_log(tmp_path, caplog):
+    from runners.cli import main
+
+    root = kf.write_kitti360(tmp_path / "k360", n=4, placeholder=True, skip={"lidar": (1,)})
+    with caplog.at_level(logging.WARNING):
+        main(["track", str(root), "--estimator", "ekf", "--out", str(tmp_path / "o")])
+    hits = [r for r in caplog.records if "frame" in r.getMessage() and "lidar" in r.getMessage().lower()]
+    assert hits and all(r.name == "geoloc" for r in hits)
+    assert not any("warnings.warn" in r.getMessage() or "UserWarning" in r.getMessage() for r in caplog.records)
+
+
+def test_tiles_of_another_place_stop_before_any_work(tmp_path, caplog):
+    from geoloc.aerial import import_georeferenced_image
+    from runners.cli import main
+
+    root = kf.write_kitti360(tmp_path / "k360", n=4, placeholder=True)
+    far = tmp_path / "boston"
+    img = np.full((64, 64, 3), 90, np.uint8)
+    import_georeferenced_image(img, 42.360995, -71.051685, 0.0, 0.5, far, 19, progress=False)
+    for cmd in (["track", str(root), "--estimator", "ekf", "--out", str(tmp_path / "o")],
+                ["register", str(root), "--out", str(tmp_path / "r")]):  # fmt: skip
+        caplog.clear()
+        with caplog.at_level(logging.ERROR):
+            assert main([*cmd, "--tiles", str(far)]) == 1
+        text = caplog.text
+        assert "boston" in text and "42.36" in text and "km away" in text, text
+        assert not (tmp_path / "o").exists() and not (tmp_path / "r" / "registration.json").exists()

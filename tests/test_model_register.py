@@ -89,6 +89,17 @@ def test_model_file_round_trip_and_errors(tmp_path):
     torch.save(bad, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="bad.pt.*state_dict"):
         load_model(tmp_path / "bad.pt")
+    # a corrupt file, and a pickle with code in it: "not a model file", never torch's advice to load unsafely
+    (tmp_path / "corrupt.pt").write_bytes(path.read_bytes()[:5000])
+    import pickle
+
+    (tmp_path / "code.pt").write_bytes(pickle.dumps(tmp_path))  # an object torch's weights-only loader refuses
+    for name in ("corrupt.pt", "code.pt"):
+        with pytest.raises(ValueError, match=f"{name}: not a geoloc model file") as err:
+            load_model(tmp_path / name)
+        assert "weights_only=False" not in str(err.value) and "weights_only" not in str(err.value).replace(
+            "weights-only", ""
+        )
 
 
 def test_the_shipped_model_loads():

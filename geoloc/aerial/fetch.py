@@ -33,6 +33,7 @@ from typing import ClassVar, Literal
 import cv2
 import numpy as np
 
+from geoloc.aerial.coverage import route_latlon
 from geoloc.aerial.tiles import (
     LAYOUT_FILENAME,
     TileBounds,
@@ -453,24 +454,3 @@ def fetch_tiles(
     for x, y, reason in failed:
         log.warning("tile %d/%d/%d not fetched: %s", zoom, x, y, reason)
     return report
-
-
-def route_latlon(drive) -> tuple[np.ndarray, np.ndarray]:
-    """The WGS84 route of a drive (its ground truth, else its pose measurements), for :func:`tiles_along_route`.
-
-    Raises:
-        ValueError: the drive has no geo anchor, or neither ground truth nor pose measurements.
-    """
-    from geoloc.geo import LocalFrame
-
-    where = drive.root or drive.name
-    if drive.anchor is None:
-        raise ValueError(f"{where}: the drive has no geo anchor; fetch by --bbox S,W,N,E instead")
-    if drive.ground_truth is not None and len(drive.ground_truth):
-        xy = drive.ground_truth.T_world_body[:, :2, 3]
-    elif drive.measurements:
-        xy = np.array([m.xy_m for m in drive.measurements])
-    else:
-        raise ValueError(f"{where}: no ground truth or pose measurements to take the route from; use --bbox S,W,N,E")
-    lat, lon = LocalFrame(drive.anchor).to_geo(xy[:, 0], xy[:, 1])
-    return np.asarray(lat), np.asarray(lon)

@@ -457,8 +457,12 @@ def load_model(path: str | Path | None = None, cfg: ModelConfig | None = None) -
         raise FileNotFoundError(f"{p}: model file not found")
     try:
         payload = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise ValueError(f"{p}: not a readable model file: {e}") from e
+    except Exception as e:  # torch's text may advise weights_only=False, which would run code from the file: never
+        kind = type(e).__name__
+        raise ValueError(
+            f"{p}: not a geoloc model file (torch cannot read it as a weights-only checkpoint: {kind}); a model "
+            "file is written by `geoloc train` (model.pt)"
+        ) from None
     if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
         raise ValueError(f"{p}: not a geoloc registration model (field 'format' is not {MODEL_FORMAT!r})")
     try:
