@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from geoloc.aerial import TileSource, import_georeferenced_image, import_orthophotos, native_zoom, tiles_covering
 from geoloc.aerial.fetch import FetchConfig, TileServer, fetch_tiles, route_latlon, tiles_along_route
+from geoloc.geo import EARTH_RADIUS_M
 from geoloc.io.atomic import write_bytes_atomic
 from geoloc.io.images import read_image
 from runners._argtypes import finite_float, help_and_fail, positive_float, positive_int
@@ -78,6 +81,24 @@ def register(subparsers) -> None:
     fetch.add_argument("--attribution", default="", help="credit line of the imagery (as its terms ask)")
     fetch.add_argument("--out", type=Path, required=True, metavar="TILES", help="tile folder (created if needed)")
     fetch.set_defaults(func=_run_fetch)
+
+    exp = sub.add_parser(
+        "export",
+        help="write a tile folder's imagery as a GeoTIFF in any CRS",
+        description="Write the imagery of a tile folder around a drive's route or inside a box as a north-up "
+        "GeoTIFF in a CRS of your choice (a UTM zone, a national grid), with an alpha band where there is none.",
+    )
+    exp.add_argument("tiles", type=Path, metavar="TILES", help="tile folder")
+    area = exp.add_mutually_exclusive_group(required=True)
+    area.add_argument("--drive", type=Path, metavar="DRIVE", help="around this drive's route")
+    area.add_argument("--bbox", metavar="S,W,N,E", help="this box (degrees)")
+    exp.add_argument("--sequence", default=None, help="the drive's sequence (a KITTI-360 root with several)")
+    exp.add_argument("--margin-m", type=positive_float, default=60.0, help="around the route (default 60 m)")
+    exp.add_argument("--crs", required=True, help="target CRS, e.g. EPSG:32632 (UTM 32N) or EPSG:25832")
+    exp.add_argument("--pixel-size", type=positive_float, default=0.25,
+                     help="pixel size in the CRS's units (default 0.25: metres for UTM)")  # fmt: skip
+    exp.add_argument("--out", type=Path, required=True, metavar="TIF", help="the GeoTIFF to write")
+    exp.set_defaults(func=_run_export)
 
     crop = sub.add_parser(
         "crop",
@@ -159,6 +180,23 @@ def _run_fetch(args: argparse.Namespace) -> int:
         log.error("%d tiles could not be fetched (listed in %s); run the same command again to retry them",
                   len(report.failed), args.out / "fetch_report.json")  # fmt: skip
         return 1
+    return 0
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    from geoloc.aerial.export import export_geotiff
+
+    if args.drive is not None:
+        from geoloc.io.drive import open_drive
+
+        lat, lon = route_latlon(open_drive(args.drive, args.sequence))
+        dlat = math.degrees(args.margin_m / EARTH_RADIUS_M)
+        dlon = dlat / math.cos(math.radians(float(np.mean(lat))))
+        bbox = (lat.min() - dlat, lon.min() - dlon, lat.max() + dlat, lon.max() + dlon)
+    else:
+        bbox = _bbox(args.bbox)
+    path = export_geotiff(TileSource(args.tiles), args.out, args.crs, bbox, args.pixel_size)
+    log.info("%s: %s, %g units per pixel", path, args.crs, args.pixel_size)
     return 0
 
 

@@ -214,3 +214,25 @@ def test_geotiff_without_crs_is_named(tmp_path):
     with pytest.raises(ValueError, match=r"nocrs\.tif: the file has no CRS.*--crs"):
         read_georaster(tmp_path / "nocrs.tif")
     assert read_georaster(tmp_path / "nocrs.tif", crs="EPSG:25832").crs == CRS.from_epsg(25832)
+
+
+def test_export_to_utm_and_back(tmp_path):
+    """Tiles -> GeoTIFF in UTM 32N (geoloc tiles export) -> tiles again: the markers stay where pyproj puts them."""
+    crs, centre, px = CASES[1]
+    x0, y0 = _origin(crs, centre, px)
+    _write_geotiff(tmp_path / "src.tif", _marker_image(), "EPSG:3857", *_origin("EPSG:3857", centre, 0.45), 0.45)
+    import_orthophotos([tmp_path / "src.tif"], tmp_path / "tiles", fmt="png", progress=False)
+    src = read_georaster(tmp_path / "src.tif")
+    lat, lon = src.outline_latlon()
+    bbox = f"{lat.min():.7f},{lon.min():.7f},{lat.max():.7f},{lon.max():.7f}"
+    args = ["tiles", "export", str(tmp_path / "tiles"), "--bbox", bbox, "--crs", crs, "--pixel-size", "0.2"]
+    assert cli_main([*args, "--out", str(tmp_path / "utm.tif")]) == 0
+    utm = read_georaster(tmp_path / "utm.tif")
+    assert utm.crs == CRS.from_user_input(crs) and utm.A_crs_px[0, 0] == pytest.approx(0.2)
+    assert 0.2 < utm.valid.mean() < 1.0  # the source is a rotated square inside the UTM grid: alpha outside it
+    import_orthophotos([tmp_path / "utm.tif"], tmp_path / "back", fmt="png", progress=False)
+    tiles = TileSource(tmp_path / "back")
+    x3857, y3857 = _origin("EPSG:3857", centre, 0.45)
+    for u, v in MARKERS_UV:
+        mlat, mlon = _marker_latlon("EPSG:3857", x3857, y3857, 0.45, u, v)
+        assert _centroid_offset_m(tiles, mlat, mlon, 0.3) < 0.1, (u, v)
