@@ -7,7 +7,7 @@ registered once (single frame, no tracking) with the search centred on a prior d
 (uniform within 8 m, within 5 deg; seeded). Targets (issue 7): trained recall@1m >= 70 %, recall@3m >= 90 %,
 yaw within 1 deg >= 80 %, and recall@1m at least 25 points above both baselines. Exits 1 when one is missed.
 
-    python benchmarks/bench_registration.py [--model PATH] [--work runs/bench_registration] [--out ...]
+    python benchmarks/bench_registration.py [--model PATH] [--accumulate-s S] [--work runs/bench_registration]
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--prior-offset-deg", type=float, default=5.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--methods", default="trained,untrained,ncc")
+    p.add_argument("--accumulate-s", type=float, default=None, metavar="S",
+                   help="accumulate the frames of the last S seconds (default: the model's own accumulate_s; "
+                        "0: single frames)")  # fmt: skip
     p.add_argument(
         "--towns",
         default=None,
@@ -61,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
                            "preview=false"])  # fmt: skip
     drives_dirs = generate_towns(Path(args.work) / "towns", data, split="train")["train"]
     model, info = load_model(args.model)
-    cfg = model.cfg
+    cfg = model.cfg if args.accumulate_s is None else replace(model.cfg, accumulate_s=args.accumulate_s)
     drives = build_cache(drives_dirs, Path(args.work) / "cache", cfg, progress=False)
     t_data = time.perf_counter() - t0
     n_frames = sum(len(d.frames) for d in drives)
@@ -114,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         "model": args.model or str(default_model_path().relative_to(Path(__file__).resolve().parents[1])),
         "model_info": info,
         "model_config": cfg.__dict__,
+        "accumulate_s": cfg.accumulate_s,
         "data_and_cache_s": t_data,
         "results": results,
         "targets": TARGETS,
