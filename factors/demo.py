@@ -130,6 +130,13 @@ def run_demo(
     res = run_closed_loop(drive, model, tiles, cfg, cfg.tracking, progress=progress)
     t_track = time.perf_counter() - t0 - t_sim
     print(format_table(res.runs))
+    for name, loop in res.loops.items():
+        c = loop.counts()
+        if c["latency_mean_s"] is not None:
+            print(
+                f"{name} loop: {c['accepted']} of {c['registrations']} registrations accepted; latency per frame "
+                f"(registration, odometry, update) mean {c['latency_mean_s']:.3f} s, p95 {c['latency_p95_s']:.3f} s"
+            )
     context = {"drive": drive.name, "command": "demo", "town": {"seed": seed, "style": style},
                "duration_s": duration_s, "model_info": info, "registration": "loop"}  # fmt: skip
     for name, loop in res.loops.items():

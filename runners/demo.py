@@ -26,6 +26,9 @@ def run(args) -> int:
     from factors.demo import run_demo
 
     result = run_demo(args.out, args.seed, args.style, args.duration_s, progress=not args.no_progress)
-    print(f"\nwritten to {args.out} in {result['wall_s']['total']:.0f} s: comparison.json, <estimator>.tum, "
-          "aerial.png, errors.png, registration.png")  # fmt: skip
+    files = (
+        "comparison.json, <row>.geo.csv (lat, lon, bearing), trajectories.geojson, <row>.tum, <row>.cov.csv, "
+        "aerial.png, errors.png, registration.png"
+    )
+    print(f"\nwritten to {args.out} in {result['wall_s']['total']:.0f} s: {files}")
     return 0
