@@ -22,6 +22,7 @@ from factors.config import (
     MotionFactorConfig,
 )
 from factors.runs import ESTIMATORS, load_estimator_config, load_run_configs
+from geoloc.aerial.fetch import FetchConfig
 from geoloc.calibration import CalibrationConfig
 from geoloc.config import ConfigError, check_ranges, config_dir, load_config
 from geoloc.estimation.ekf import EkfConfig
@@ -236,6 +237,7 @@ SCHEMAS = [
     ModelConfig,
     DatasetConfig,
     LidarOdometryConfig,
+    FetchConfig,
 ]
 
 
@@ -282,6 +284,7 @@ BAD = [
     (DatasetConfig, "gps_sigma_m=-1", "datasets/gtsam_kitti.yaml"),
     (MotionFactorConfig, "robust_k=0", None),
     (LidarOdometryConfig, "min_inlier_fraction=1.5", None),
+    (FetchConfig, "rate_limit_per_s=0", None),
 ]
 
 
@@ -336,6 +339,7 @@ LOADERS = {
     **{f"sim/town_{s}.yaml": (lambda rel, s=s: load_town_config(s)) for s in STYLES},
     "train/default.yaml": _load_train,
     "train/paper.yaml": _load_train,
+    "train/accumulate.yaml": _load_train,
 }
 
 
