@@ -167,6 +167,14 @@ def main(argv: list[str] | None = None) -> int:
               f"{1e3 * float(np.mean([x['seconds_per_odometry'] for x in c])):.0f} ms each")  # fmt: skip
     spf = float(np.mean([d["seconds_per_registered_frame"] for d in per_drive.values()]))
     print(f"time per registered frame: {spf:.2f} s (1 Hz registration keeps up with real time: {spf <= 1.0})")
+    latency = {loop: {k: float(np.mean([d["loops"][loop][k] for d in per_drive.values()]))
+                      for k in ("latency_mean_s", "latency_p95_s")} for loop in ("ekf", "isam2")}  # fmt: skip
+    print(
+        "latency per frame (frame in -> pose out: registration, odometry, update): "
+        + ", ".join(
+            f"{loop} mean {v['latency_mean_s']:.3f} s, p95 {v['latency_p95_s']:.3f} s" for loop, v in latency.items()
+        )
+    )
 
     n = len(per_drive)
     checks = {
@@ -204,6 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         "tracking": asdict(cfg.tracking),
         "overrides": args.overrides,
         "seconds_per_registered_frame": spf,
+        "latency_per_frame_s": latency,
         "orderings": orderings,
         "checks": checks,
     })  # fmt: skip
