@@ -102,8 +102,10 @@ def main(argv: list[str] | None = None) -> int:
     if "trained" in results:
         tr = results["trained"]["all"]
         checks = {f"trained {k} >= {v}": tr[k] >= v for k, v in TARGETS.items() if k != "margin_1m_over_baselines"}
-        base = max(results[m]["all"]["recall_1m"] for m in ("untrained", "ncc") if m in results)
-        checks["trained recall_1m >= baselines + 0.25"] = tr["recall_1m"] >= base + TARGETS["margin_1m_over_baselines"]
+        bases = [results[m]["all"]["recall_1m"] for m in ("untrained", "ncc") if m in results]
+        if bases:  # (not when only the trained model was run: --methods trained)
+            margin = TARGETS["margin_1m_over_baselines"]
+            checks["trained recall_1m >= baselines + 0.25"] = tr["recall_1m"] >= max(bases) + margin
     print()
     for k, v in checks.items():
         print(f"{k}: {'PASS' if v else 'FAIL'}")
