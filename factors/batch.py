@@ -311,7 +311,9 @@ class BatchSmoother(Estimator):
             try:
                 marginals = gtsam.Marginals(graph, values)
             except RuntimeError as e:
-                log.warning("batch: marginal covariances failed (%s); returning NaN covariances", e)
+                first = " ".join(str(e).strip().split("\n\n")[0].split()) or type(e).__name__  # its first paragraph
+                log.warning("batch: no marginal covariances (GTSAM: %s); the trajectory is kept, its covariances "
+                            "are NaN", first)  # fmt: skip
         out = []
         for k, t in enumerate(self._t_s):
             cov = np.asarray(marginals.marginalCovariance(X(k))) if marginals is not None else None
