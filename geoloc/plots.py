@@ -262,6 +262,7 @@ def plot_registration(
     D = (scores.shape[1] - 1) // 2
     A, G = aerial_rgb.shape[0] * mpp / 2, ground_grid.shape[1] * mpp / 2
     fig = Figure(figsize=(16, 4.4))
+    fig.subplots_adjust(wspace=0.3)  # room for the score map's axis label
     axes = [fig.add_subplot(1, 4, i + 1) for i in range(4)]
     axes[0].imshow(aerial_rgb, extent=(-A, A, -A, A))
     axes[0].set_title("aerial crop (heading up)")
