@@ -74,6 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--work", default=str(here.parent / "runs" / "bench_tracking"), help="simulated drives")
     p.add_argument("--out", default=str(here / "results" / "bench_tracking.json"))
     p.add_argument("--progress", action="store_true")
+    p.add_argument("--model", default=None, help="model file (default: the shipped model; for development)")
     p.add_argument(
         "overrides",
         nargs="*",
@@ -85,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     towns = [(int(s.split(":")[0]), s.split(":")[1]) for s in args.drives.split(",")]
     if any(seed < 6000 for seed, _ in towns):
         raise SystemExit("--drives: seeds below 6000 are used by training, validation and other benchmarks")
-    model, info = load_model()
+    model, info = load_model(args.model)
     cfg = load_run_configs(ESTIMATORS, args.overrides)
     per_drive, errors = {}, {}
     for seed, style in towns:
@@ -208,6 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         "mean_by_style": by_style,
         "registration_coverage_by_style": coverage,
         "duration_s": args.duration_s,
+        "model": args.model or "shipped",
         "model_info": info,
         "tracking": asdict(cfg.tracking),
         "overrides": args.overrides,

@@ -268,3 +268,21 @@ def test_select_names_unknown_figure(fixture_data, tmp_path, monkeypatch):
     cfg = train_config(model, steps=1, val=ValConfig(every_steps=1, select=["recall_2m"]))
     with pytest.raises(ValueError, match="recall_2m"):
         Trainer(cfg, drives, drives, tmp_path, progress=False).fit()
+
+
+def test_collect_volumes_accumulates_like_the_loop(fixture_data):
+    """With accumulation the calibration's volumes carry the earlier frames (as the loop's do): same shapes, other
+    scores; without, the single frame's volume as before."""
+    from dataclasses import replace
+
+    from geoloc.train.evaluate import collect_volumes
+
+    model_cfg, drives = fixture_data
+    net = RegistrationModel(model_cfg).eval()
+    cov = np.diag([1.0, 1.0, np.radians(1.0) ** 2])
+    single = collect_volumes(net, model_cfg, drives, 4, cov, seed=0)
+    acc = collect_volumes(net, replace(model_cfg, accumulate_s=3.0, accumulate_max_frames=2), drives, 4, cov, seed=0)
+    assert single.scores.shape == acc.scores.shape
+    np.testing.assert_array_equal(single.prior, acc.prior)  # the same priors: the draws come first
+    later = single.frame != drives[0].frames[0]  # the first frame has nothing before it
+    assert not np.allclose(single.scores[later], acc.scores[later])

@@ -160,9 +160,22 @@ def collect_volumes(
     method: str = "learned",
 ) -> VolumeSet:
     """Registers ``n_frames`` frames spread evenly over ``drives`` with priors drawn from ``N(truth, prior_cov)``
-    (world (x_m, y_m, yaw_rad) covariance) and keeps their score volumes."""
+    (world (x_m, y_m, yaw_rad) covariance) and keeps their score volumes.
+
+    With accumulation (``cfg.accumulate_s``) the earlier frames of the window are accumulated as in
+    :func:`evaluate_cached` (moved by the ground truth's relative motion with the training augmentation's error),
+    so that an accumulating model is calibrated on the volumes it gives in the loop."""
+    aug = AugmentConfig()
+    relative_noise = (aug.accumulate_noise_m_per_s, aug.accumulate_noise_deg_per_s)
     device = next(model.parameters()).device.type if model is not None else "cpu"
     reg = Registrator(model, cfg, method=method, device=device)
+    lifted: dict[tuple[int, int], PointSet] = {}
+
+    def lift(d: int, j: int) -> PointSet:
+        if (d, j) not in lifted:
+            lifted[(d, j)] = reg.lift(load_ground(drives[d].frame_path(j)))
+        return lifted[(d, j)]
+
     index = [(d, i) for d, drive in enumerate(drives) for i in range(len(drive.frames))]
     if n_frames < len(index):
         index = [index[k] for k in np.linspace(0, len(index) - 1, n_frames).round().astype(int)]
@@ -177,7 +190,17 @@ def collect_volumes(
             prior = truth + L @ rng.normal(size=3)
             prior[2] = wrap_angle_rad(prior[2])
             crop = tiles[d].crop_local(LocalFrame(drive.anchor), *prior, cfg.mpp, cfg.aerial_size_px)
-            vol = reg.volume(load_ground(drive.frame_path(i)), crop)
+            if cfg.accumulate_s > 0 and cfg.accumulate_max_frames > 0:
+                past = []
+                for j in range(i - 1, -1, -1):
+                    dt = float(drive.t_s[i] - drive.t_s[j])
+                    if dt > cfg.accumulate_s + 1e-6 or len(past) >= cfg.accumulate_max_frames:
+                        break
+                    past.append(lift(d, j).moved(noisy_relative_xy_yaw(truth, drive.xy_yaw[j], dt, *relative_noise,
+                                                                       rng)))  # fmt: skip
+                vol = reg.volume_of_points(PointSet.concat([lift(d, i), *past]), crop)
+            else:
+                vol = reg.volume(load_ground(drive.frame_path(i)), crop)
             scores.append(vol.scores[0].float().cpu().numpy())
             valid.append(vol.valid[0].cpu().numpy())
             rows.append((drive.name, int(drive.frames[i]), prior, truth))
