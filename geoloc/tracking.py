@@ -110,6 +110,10 @@ class TrackingConfig:
         accumulate_s: the earlier frames of the last this many seconds are accumulated into each registration's
             grid, moved by the estimator's predicted motion between registrations (None: the model's own
             ``accumulate_s``, what it was trained with; 0: single frames).
+        shared_frames_once: an accumulated registration's R is multiplied by the number of frames in its grid,
+            so that a frame's information counts about once over the consecutive registrations that share it
+            (their errors are correlated; fused as independent they confirm one another). No effect on single
+            frames.
         calibration: score volume -> measurement.
         lost: losing and recovering track.
         odometry: lidar odometry between consecutive registered frames, for estimators that take relative
@@ -127,6 +131,7 @@ class TrackingConfig:
     prior_floor_sigma_m: float = 1.0
     prior_floor_sigma_deg: float = 1.0
     accumulate_s: float | None = None
+    shared_frames_once: bool = True
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     lost: LostConfig = field(default_factory=LostConfig)
     odometry: LidarOdometryConfig = field(default_factory=LidarOdometryConfig)
@@ -379,6 +384,8 @@ class FrameRegistrar:
             return skipped("no hypothesis overlaps the aerial imagery enough")
         c = calibrate_volume(scores, valid, vol.rotations_deg, vol.mpp, prior, prior_cov, self.cfg.calibration,
                              extra_cov=rel_cov if past else None)  # fmt: skip
+        if past and self.cfg.shared_frames_once:
+            c = replace(c, cov=c.cov * (1 + len(past)))
         status, reason = ("accepted" if c.accepted else "rejected"), c.reason
         if wide and c.accepted and not c.position_measured:  # lost, the crop may sit on another stretch of road
             status, reason = "rejected", "lost: measures the position in one direction only"
