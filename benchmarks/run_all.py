@@ -3,8 +3,8 @@
 Each benchmark writes its JSON to benchmarks/results/ and exits non-zero on a missed target; this script runs them
 as a user would (``python benchmarks/NAME.py ...``), prints each one's table as it runs, then a summary (exit
 code and wall time per benchmark), and writes benchmarks/results/run_all.json. On the 2-core machines of this
-project the whole set takes over two hours (bench_robustness alone about 35 min, bench_reproducibility about
-15); ``--only`` and ``--skip`` pick a subset.
+project the whole set takes over three hours (bench_robustness alone about 35 min, bench_tracking about 25,
+bench_reproducibility about 15); ``--only`` and ``--skip`` pick a subset.
 
     python benchmarks/run_all.py [--only bench_crop,bench_kitti_gps] [--skip bench_robustness]
 """
@@ -35,6 +35,11 @@ BENCHMARKS: dict[str, list[str]] = {
     "bench_reproducibility": [],
     "bench_registration": [],
     "bench_registration_speed": [],
+    "bench_calibration": ["--fit"],
+    "bench_odometry": [],
+    "bench_tracking": [],
+    "bench_oxts_imu": [],
+    "tune_kitti_profile": [],
 }
 
 
