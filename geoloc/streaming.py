@@ -30,8 +30,8 @@ import numpy as np
 
 from geoloc.estimation.gating import chi2_quantile
 from geoloc.estimation.interface import EstimationError, Estimator, InitialState, StateEstimate
-from geoloc.geo import LocalFrame, yaw_rad_to_bearing_deg
 from geoloc.geometry import compose_xy_yaw, inv_T, relative_xy_yaw
+from geoloc.io.geo_outputs import geo_rows
 from geoloc.odometry import scan_odometry
 from geoloc.tracking import FrameRegistrar, RegistrationRecord, TrackEvent, TrackingResult
 from geoloc.types import Frame, ImuSamples, LiveFrame, RelativeMotion
@@ -99,7 +99,8 @@ class StreamingTracker:
         self._use_odometry = cfg.odometry.enabled and estimator.measures_motion and registrar.drive.rig is not None
         estimator.initialize(self.t0_s, initial)
         self._t_s = self.t0_s  # the last epoch
-        self._imu: ImuSamples | None = None  # pushed samples not yet given to the estimator
+        self._imu: ImuSamples | None = None  # pushed samples; those from _imu_next on not yet given to the estimator
+        self._imu_next = 0
         self._imu_last_s = -math.inf
         self.records: list[RegistrationRecord] = []
         self.events: list[TrackEvent] = []
@@ -115,8 +116,7 @@ class StreamingTracker:
         self.latencies_s: list[float] = []
         self._scan_prev: tuple[float, np.ndarray] | None = None
         self._wall_s = 0.0
-        anchor = registrar.drive.anchor
-        self._frame_local = LocalFrame(anchor) if anchor is not None else None
+        self._anchor = registrar.drive.anchor
 
     # ------------------------------------------------------------------ input
 
@@ -134,20 +134,22 @@ class StreamingTracker:
             raise ValueError(f"push_imu: samples at t={samples.t_s[0]:.6f} s are not after the last pushed one "
                              f"(t={self._imu_last_s:.6f} s)")  # fmt: skip
         self._imu_last_s = float(samples.t_s[-1])
-        if self._imu is not None and len(self._imu.t_s):
-            samples = ImuSamples(np.concatenate([self._imu.t_s, samples.t_s]),
-                                 np.concatenate([self._imu.accel_mps2, samples.accel_mps2]),
-                                 np.concatenate([self._imu.gyro_radps, samples.gyro_radps]))  # fmt: skip
-        self._imu = samples
+        if self._imu is not None and self._imu_next < len(self._imu.t_s):  # the pending tail, then the new samples
+            old = self._imu
+            j = self._imu_next
+            samples = ImuSamples(np.concatenate([old.t_s[j:], samples.t_s]),
+                                 np.concatenate([old.accel_mps2[j:], samples.accel_mps2]),
+                                 np.concatenate([old.gyro_radps[j:], samples.gyro_radps]))  # fmt: skip
+        self._imu, self._imu_next = samples, 0
 
     def _feed_imu(self, t_s: float) -> None:
         """Gives the estimator the pushed samples at or before ``t_s``."""
         if self._imu is None:
             return
         k = int(np.searchsorted(self._imu.t_s, t_s, side="right"))
-        if k > 0:
-            self.estimator.add_imu(self._imu.rows(0, k))
-            self._imu = self._imu.rows(k, len(self._imu.t_s))
+        if k > self._imu_next:  # an index into the pushed samples: no copy of what is still to come
+            self.estimator.add_imu(self._imu.rows(self._imu_next, k))
+            self._imu_next = k
 
     def _check_time(self, t_s: float) -> None:
         if not t_s > self._t_s:
@@ -278,14 +280,11 @@ class StreamingTracker:
         return state
 
     def _output(self, state: StateEstimate, rec: RegistrationRecord | None, latency_s: float) -> TrackOutput:
-        x, y, yaw = state.xy_yaw
-        lat, lon = self._frame_local.to_geo(x, y) if self._frame_local is not None else (math.nan, math.nan)
         cov = np.asarray(state.cov_xy_yaw, np.float64)
-        with np.errstate(invalid="ignore"):
-            sig = np.sqrt(np.where(np.diag(cov) >= 0, np.diag(cov), np.nan))
-        return TrackOutput(state.t_s, state.T_world_body, cov, float(lat), float(lon),
-                           float(yaw_rad_to_bearing_deg(yaw)), float(sig[0]), float(sig[1]),
-                           float(np.degrees(sig[2])), rec, self.lost, latency_s)  # fmt: skip
+        _, lat, lon, bearing, s_east, s_north, s_bearing = geo_rows(self._anchor, [state.t_s], state.T_world_body[None],
+                                                                   cov[None])[0]  # fmt: skip
+        return TrackOutput(state.t_s, state.T_world_body, cov, float(lat), float(lon), float(bearing), float(s_east),
+                           float(s_north), float(s_bearing), rec, self.lost, latency_s)  # fmt: skip
 
     # ------------------------------------------------------------------ result
 

@@ -36,20 +36,21 @@ COV_COLUMNS = ("t_s", "cov_x_x_m2", "cov_x_y_m2", "cov_x_yaw_m_rad", "cov_y_y_m2
 _TRIU = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 
-def geo_rows(anchor: GeoAnchor, t_s: np.ndarray, T_world_body: np.ndarray, cov_xy_yaw: np.ndarray | None = None):
+def geo_rows(anchor: GeoAnchor | None, t_s: np.ndarray, T_world_body: np.ndarray, cov_xy_yaw: np.ndarray | None = None):
     """The columns of :data:`GEO_COLUMNS` for a trajectory, shape (N, 7) float64 (NaN sigmas where unknown).
 
     Args:
-        anchor: the drive's geo anchor (origin of the local ``world`` frame).
+        anchor: the drive's geo anchor (origin of the local ``world`` frame); None: NaN latitude and longitude.
         t_s: shape (N,).
         T_world_body: shape (N, 4, 4).
         cov_xy_yaw: shape (N, 3, 3) covariance of (x_m, y_m, yaw_rad), or None.
     """
     t_s = np.asarray(t_s, np.float64)
     xy_yaw = xy_yaw_of_T(np.asarray(T_world_body, np.float64)).reshape(-1, 3)
-    lat, lon = LocalFrame(anchor).to_geo(xy_yaw[:, 0], xy_yaw[:, 1])
     out = np.full((len(t_s), 7), np.nan)
-    out[:, 0], out[:, 1], out[:, 2] = t_s, lat, lon
+    out[:, 0] = t_s
+    if anchor is not None:
+        out[:, 1], out[:, 2] = LocalFrame(anchor).to_geo(xy_yaw[:, 0], xy_yaw[:, 1])
     out[:, 3] = yaw_rad_to_bearing_deg(xy_yaw[:, 2])
     if cov_xy_yaw is not None and len(cov_xy_yaw):
         diag = np.diagonal(np.asarray(cov_xy_yaw, np.float64), axis1=1, axis2=2)
