@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from geoloc.aerial.coverage import route_latlon
+from geoloc.aerial.importer import merged_layout
 from geoloc.aerial.tiles import (
     LAYOUT_FILENAME,
     TileBounds,
@@ -45,7 +46,7 @@ from geoloc.aerial.tiles import (
     write_layout,
     write_tile,
 )
-from geoloc.geo import EARTH_RADIUS_M
+from geoloc.geo import EARTH_RADIUS_M, mercator_from_latlon, tile_to_latlon
 from geoloc.io.atomic import write_json_atomic
 from geoloc.progress import progress_bar
 
@@ -61,7 +62,6 @@ __all__ = [
 
 log = logging.getLogger("geoloc.tiles")
 REPORT_FILENAME = "fetch_report.json"
-_HALF_CIRCUMFERENCE_M = math.pi * EARTH_RADIUS_M
 _RETRY_STATUS = frozenset({408, 425, 429, 500, 502, 503, 504})
 _ABSENT_STATUS = frozenset({204, 404})
 
@@ -183,21 +183,17 @@ def _quadkey(x: int, y: int, z: int) -> str:
     return "".join(str(((x >> i) & 1) | (((y >> i) & 1) << 1)) for i in range(z - 1, -1, -1))
 
 
-def _tile_bbox_mercator(x: int, y: int, z: int) -> tuple[float, float, float, float]:
-    """(min_x, min_y, max_x, max_y) of tile (x, y) in EPSG:3857 metres."""
-    size = 2.0 * _HALF_CIRCUMFERENCE_M / (1 << z)
-    return (-_HALF_CIRCUMFERENCE_M + x * size, _HALF_CIRCUMFERENCE_M - (y + 1) * size,
-            -_HALF_CIRCUMFERENCE_M + (x + 1) * size, _HALF_CIRCUMFERENCE_M - y * size)  # fmt: skip
-
-
 def _tile_bbox_latlon(x: int, y: int, z: int) -> tuple[float, float, float, float]:
     """(south, west, north, east) of tile (x, y), degrees."""
-    min_x, min_y, max_x, max_y = _tile_bbox_mercator(x, y, z)
+    lat, lon = tile_to_latlon(np.array([x, x + 1]), np.array([y + 1, y]), z)
+    return float(lat[0]), float(lon[0]), float(lat[1]), float(lon[1])
 
-    def lat(m: float) -> float:
-        return math.degrees(2.0 * math.atan(math.exp(m / EARTH_RADIUS_M)) - math.pi / 2.0)
 
-    return lat(min_y), math.degrees(min_x / EARTH_RADIUS_M), lat(max_y), math.degrees(max_x / EARTH_RADIUS_M)
+def _tile_bbox_mercator(x: int, y: int, z: int) -> tuple[float, float, float, float]:
+    """(min_x, min_y, max_x, max_y) of tile (x, y) in EPSG:3857 metres."""
+    s, w, n, e = _tile_bbox_latlon(x, y, z)
+    mx, my = mercator_from_latlon(np.array([s, n]), np.array([w, e]))
+    return float(mx[0]), float(my[0]), float(mx[1]), float(my[1])
 
 
 def tile_request_url(server: TileServer, x: int, y: int, z: int, tile_size_px: int = 256) -> str:
@@ -368,16 +364,10 @@ def fetch_tiles(
     """
     cfg = config or FetchConfig()
     out_dir = Path(out_dir)
-    layout = TileLayout(zoom=zoom, format=fmt, tile_size_px=tile_size_px, attribution=attribution)
     if (out_dir / LAYOUT_FILENAME).is_file():
-        old = read_layout(out_dir)
-        for name in ("zoom", "tile_size_px"):
-            if getattr(old, name) != getattr(layout, name):
-                raise ValueError(f"{out_dir / LAYOUT_FILENAME}: field {name!r}: the folder has "
-                                 f"{getattr(old, name)!r}, the fetch {getattr(layout, name)!r}; fetch into another "
-                                 "folder")  # fmt: skip
-        layout = TileLayout(zoom=zoom, format=old.format, tile_size_px=tile_size_px,
-                            attribution=old.attribution or attribution, bounds=old.bounds)  # fmt: skip
+        fmt = read_layout(out_dir).format  # fetched tiles are re-encoded into the folder's format
+    layout = merged_layout(out_dir, TileLayout(zoom=zoom, format=fmt, tile_size_px=tile_size_px,
+                                               attribution=attribution))  # fmt: skip
     todo = tiles.tiles() if isinstance(tiles, TileBounds) else sorted(set(tiles))
     opener = opener or urllib.request.urlopen
     limiter = _RateLimiter(cfg.rate_limit_per_s, clock, sleep)

@@ -47,6 +47,7 @@ from geoloc.progress import progress_bar
 __all__ = [
     "TileRenderer",
     "render_tiles",
+    "merged_layout",
     "import_georaster",
     "import_orthophotos",
     "import_georeferenced_image",
@@ -72,7 +73,7 @@ def native_zoom(lat_deg: float, mpp: float, tile_size_px: int = 256) -> int:
     return 30
 
 
-def _merged_layout(out_dir: Path, layout: TileLayout) -> TileLayout:
+def merged_layout(out_dir: Path, layout: TileLayout) -> TileLayout:
     """``layout`` merged with an existing layout of ``out_dir`` (which must agree on zoom, format, tile size)."""
     if not (out_dir / LAYOUT_FILENAME).is_file():
         return layout
@@ -120,7 +121,7 @@ def render_tiles(
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"{out_dir}: exists and is not a folder; tiles are written into a folder")
-    layout = _merged_layout(out_dir, replace(layout, bounds=None))
+    layout = merged_layout(out_dir, replace(layout, bounds=None))
     todo = tiles.tiles() if isinstance(tiles, TileBounds) else list(tiles)
     written: TileBounds | None = None
     for x, y in progress_bar(todo, desc=f"tiles z{layout.zoom}", unit="tile", enabled=progress):
