@@ -3,8 +3,8 @@ another tool, or to hand geoloc imagery as orthophotos are delivered (``geoloc t
 
 The output grid is north-up in the target CRS (x right, y up), ``pixel_size`` CRS units per pixel, covering the
 requested latitude/longitude box. Each output pixel centre goes through pyproj to latitude/longitude (exactly on
-a lattice every 16 pixels, bilinear between) and on to the tiles' global pixel coordinates, where the mosaic of
-the tiles it needs is sampled bilinearly. Pixels without imagery are 0 in an alpha band (the GeoTIFF's mask).
+knots at most 16 pixels apart, bilinear between) and on to the tiles' global pixel coordinates, where the mosaic
+of the tiles it needs is sampled bilinearly. Pixels without imagery are 0 in an alpha band (the GeoTIFF's mask).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 from pyproj import CRS, Transformer
 
+from geoloc.aerial.importer import interp_matrix
 from geoloc.aerial.tiles import TileSource, tiles_covering
 from geoloc.geo import latlon_to_global_px
 from geoloc.io.atomic import atomic_path
@@ -23,20 +24,6 @@ from geoloc.io.atomic import atomic_path
 __all__ = ["export_geotiff"]
 
 _LATTICE_PX = 16
-
-
-def _lattice_upsample(values: np.ndarray, n_rows: int, n_cols: int, step: int) -> np.ndarray:
-    """Bilinear from a lattice of knots every ``step`` pixels (the last knot row/column at or beyond the edge)."""
-    r = np.arange(n_rows) / step
-    c = np.arange(n_cols) / step
-    r0 = np.minimum(np.floor(r).astype(int), values.shape[0] - 2)
-    c0 = np.minimum(np.floor(c).astype(int), values.shape[1] - 2)
-    fr, fc = (r - r0)[:, None], (c - c0)[None, :]
-    v00 = values[r0][:, c0]
-    v01 = values[r0][:, c0 + 1]
-    v10 = values[r0 + 1][:, c0]
-    v11 = values[r0 + 1][:, c0 + 1]
-    return (1 - fr) * ((1 - fc) * v00 + fc * v01) + fr * ((1 - fc) * v10 + fc * v11)
 
 
 def export_geotiff(
@@ -90,15 +77,14 @@ def export_geotiff(
 
     # pixel centre (u, v) -> CRS -> lat/lon -> the tiles' global pixels, exact on the lattice
     to_geo = Transformer.from_crs(crs, "EPSG:4326", always_xy=True)
-    ku = np.arange(0, width + _LATTICE_PX, _LATTICE_PX, dtype=np.float64)
-    kv = np.arange(0, height + _LATTICE_PX, _LATTICE_PX, dtype=np.float64)
+    nu, nv = 2 + (width - 1) // _LATTICE_PX, 2 + (height - 1) // _LATTICE_PX  # knots spanning the pixel centres
+    ku, kv = np.linspace(0.0, width - 1.0, nu), np.linspace(0.0, height - 1.0, nv)
     kx, ky = np.meshgrid(x0 + (ku + 0.5) * pixel_size, y1 - (kv + 0.5) * pixel_size)
     klon, klat = to_geo.transform(kx, ky)
     layout = tiles.layout
     gu, gv = latlon_to_global_px(np.asarray(klat), np.asarray(klon), layout.zoom, layout.tile_size_px)
-    gu = _lattice_upsample(np.asarray(gu), height, width, _LATTICE_PX)
-    gv = _lattice_upsample(np.asarray(gv), height, width, _LATTICE_PX)
-
+    Wv, Wu = interp_matrix(height, nv), interp_matrix(width, nu)
+    gu, gv = Wv @ np.asarray(gu) @ Wu.T, Wv @ np.asarray(gv) @ Wu.T
     klat, klon = np.asarray(klat), np.asarray(klon)
     b = tiles_covering(layout.zoom, klat.min(), klon.min(), klat.max(), klon.max())
     ts = layout.tile_size_px

@@ -48,6 +48,7 @@ from geoloc.aerial.tiles import (
 )
 from geoloc.geo import EARTH_RADIUS_M, mercator_from_latlon, tile_to_latlon
 from geoloc.io.atomic import write_json_atomic
+from geoloc.io.images import rgb8_and_valid
 from geoloc.progress import progress_bar
 
 __all__ = [
@@ -300,16 +301,13 @@ def _decode_tile(body: bytes, content_type: str, tile_size_px: int) -> tuple[np.
     img = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise _Retry(f"the response ({len(body)} bytes, {content_type or 'no content type'}) is not a decodable image")
-    if img.dtype == np.uint16:
-        img = (img // 257).astype(np.uint8)
     if img.shape[:2] != (tile_size_px, tile_size_px):
         raise _Fatal(f"the tile is {img.shape[1]}x{img.shape[0]} px, expected {tile_size_px}x{tile_size_px} "
                      "(--tile-size-px)")  # fmt: skip
-    if img.ndim == 2:
-        return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB), np.ones(img.shape, bool)
-    if img.shape[2] == 4:
-        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB), img[..., 3] >= 128
-    return cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2RGB), np.ones(img.shape[:2], bool)
+    try:
+        return rgb8_and_valid(img)
+    except ValueError as e:
+        raise _Fatal(f"the tile's {e}") from None
 
 
 def _latlon_rows_to_mercator(rgb: np.ndarray, valid: np.ndarray, x: int, y: int, z: int):

@@ -24,6 +24,8 @@ import cv2
 import numpy as np
 from pyproj import CRS, Geod, Transformer
 
+from geoloc.io.images import rgb8_and_valid
+
 __all__ = ["GeoRaster", "read_georaster", "world_file_of", "WORLD_FILE_SUFFIXES"]
 
 #: World-file suffixes by image suffix: the three-letter form (first letters of the image suffix and "w"), the
@@ -150,16 +152,10 @@ def _read_with_world_file(path: Path, world: Path, crs: str | CRS | None) -> Geo
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ValueError(f"{path}: cannot decode the image (corrupt, or a format OpenCV does not read)")
-    if img.dtype == np.uint16:
-        img = (img // 257).astype(np.uint8)
-    if img.dtype != np.uint8:
-        raise ValueError(f"{path}: pixels are {img.dtype}; expected 8- or 16-bit")
-    if img.ndim == 2:
-        rgb, valid = np.repeat(img[..., None], 3, axis=2), np.ones(img.shape, bool)
-    elif img.shape[2] == 4:
-        rgb, valid = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB), img[..., 3] >= 128
-    else:
-        rgb, valid = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2RGB), np.ones(img.shape[:2], bool)
+    try:
+        rgb, valid = rgb8_and_valid(img)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
     if crs is None:
         prj = next((p for p in (path.with_suffix(".prj"), path.with_suffix(".PRJ")) if p.is_file()), None)
         if prj is None:

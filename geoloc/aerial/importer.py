@@ -48,6 +48,7 @@ __all__ = [
     "TileRenderer",
     "render_tiles",
     "merged_layout",
+    "interp_matrix",
     "import_georaster",
     "import_orthophotos",
     "import_georeferenced_image",
@@ -144,7 +145,7 @@ def render_tiles(
     return layout
 
 
-def _interp_matrix(n_out: int, n_knots: int) -> np.ndarray:
+def interp_matrix(n_out: int, n_knots: int) -> np.ndarray:
     """(n_out, n_knots) weights of linear interpolation from ``n_knots`` equally spaced knots spanning the
     ``n_out`` outputs' end points."""
     x = np.linspace(0.0, n_knots - 1.0, n_out)
@@ -212,7 +213,7 @@ def import_georaster(
     A_src_crs = (A_px_crs - np.array([[0.0, 0.0, (f - 1) / 2.0]])) / f
     to_crs = Transformer.from_crs("EPSG:4326", raster.crs, always_xy=True)
     knots = 17
-    W = _interp_matrix(tile_size_px, knots)
+    W = interp_matrix(tile_size_px, knots)
     pick = np.linspace(0, tile_size_px - 1, knots)
 
     def render(x: int, y: int, lat_deg: np.ndarray, lon_deg: np.ndarray):

@@ -26,3 +26,21 @@ def read_image(path: Path) -> np.ndarray:
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
     return img
+
+
+def rgb8_and_valid(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """An image as OpenCV decodes it (grey, BGR or BGRA; 8- or 16-bit) as imagery: (rgb (H, W, 3) uint8, valid (H, W)
+    bool), valid where the alpha channel is at least half (everywhere without one); 16-bit scaled to 8.
+
+    Raises:
+        ValueError: another pixel type.
+    """
+    if img.dtype == np.uint16:
+        img = (img // 257).astype(np.uint8)
+    if img.dtype != np.uint8:
+        raise ValueError(f"pixels are {img.dtype}; expected 8- or 16-bit")
+    if img.ndim == 2:
+        return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB), np.ones(img.shape, bool)
+    if img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB), img[..., 3] >= 128
+    return cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2RGB), np.ones(img.shape[:2], bool)
