@@ -117,9 +117,12 @@ def split_far_off(metrics: Sequence[TrajectoryMetrics], ratio: float = 20.0):
     if len(metrics) < 2:
         return list(metrics), []
     ref = float(np.median(peaks))
-    far = [m for m, p in zip(metrics, peaks, strict=True) if ref > 0 and p > ratio * ref]
-    near = [m for m in metrics if all(m is not f for f in far)]
-    return (near, far) if near else (list(metrics), [])
+    is_far = (peaks > ratio * ref) if ref > 0 else np.zeros(len(peaks), bool)
+    if is_far.all():
+        return list(metrics), []
+    return [m for m, f in zip(metrics, is_far, strict=True) if not f], [
+        m for m, f in zip(metrics, is_far, strict=True) if f
+    ]
 
 
 def plot_errors(

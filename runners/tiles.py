@@ -4,15 +4,13 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 from pathlib import Path
 
 import cv2
-import numpy as np
 
 from geoloc.aerial import TileSource, import_georeferenced_image, import_orthophotos, native_zoom, tiles_covering
+from geoloc.aerial.coverage import route_bbox_deg
 from geoloc.aerial.fetch import FetchConfig, TileServer, fetch_tiles, route_latlon, tiles_along_route
-from geoloc.geo import EARTH_RADIUS_M
 from geoloc.io.atomic import write_bytes_atomic
 from geoloc.io.images import read_image
 from runners._argtypes import finite_float, help_and_fail, positive_float, positive_int
@@ -66,11 +64,7 @@ def register(subparsers) -> None:
     fetch.add_argument("--wms-crs", choices=("EPSG:3857", "EPSG:4326"), default="EPSG:3857",
                        help="CRS of the WMS requests (default EPSG:3857, the tiles' own)")  # fmt: skip
     fetch.add_argument("--image-format", default="image/jpeg", help="WMS FORMAT (default image/jpeg)")
-    area = fetch.add_mutually_exclusive_group(required=True)
-    area.add_argument("--drive", type=Path, metavar="DRIVE", help="fetch along this drive's route")
-    area.add_argument("--bbox", metavar="S,W,N,E", help="fetch this box (degrees)")
-    fetch.add_argument("--sequence", default=None, help="the drive's sequence (a KITTI-360 root with several)")
-    fetch.add_argument("--margin-m", type=positive_float, default=100.0, help="around the route (default 100 m)")
+    _add_area_args(fetch, margin_m=100.0)
     fetch.add_argument("--zoom", type=int, default=19, help="tile zoom (default 19: 0.2-0.3 m per pixel)")
     fetch.add_argument("--tile-size-px", type=positive_int, default=256, help="tile size (default 256)")
     fetch.add_argument("--rate-limit", type=positive_float, default=None, metavar="PER_S",
@@ -89,11 +83,7 @@ def register(subparsers) -> None:
         "GeoTIFF in a CRS of your choice (a UTM zone, a national grid), with an alpha band where there is none.",
     )
     exp.add_argument("tiles", type=Path, metavar="TILES", help="tile folder")
-    area = exp.add_mutually_exclusive_group(required=True)
-    area.add_argument("--drive", type=Path, metavar="DRIVE", help="around this drive's route")
-    area.add_argument("--bbox", metavar="S,W,N,E", help="this box (degrees)")
-    exp.add_argument("--sequence", default=None, help="the drive's sequence (a KITTI-360 root with several)")
-    exp.add_argument("--margin-m", type=positive_float, default=60.0, help="around the route (default 60 m)")
+    _add_area_args(exp, margin_m=60.0)
     exp.add_argument("--crs", required=True, help="target CRS, e.g. EPSG:32632 (UTM 32N) or EPSG:25832")
     exp.add_argument("--pixel-size", type=positive_float, default=0.25,
                      help="pixel size in the CRS's units (default 0.25: metres for UTM)")  # fmt: skip
@@ -110,6 +100,25 @@ def register(subparsers) -> None:
     crop.add_argument("--size-px", type=positive_int, default=512, help="crop width and height (default 512)")
     crop.add_argument("--out", type=Path, required=True, metavar="PNG", help="image to write")
     crop.set_defaults(func=_run_crop)
+
+
+def _add_area_args(parser: argparse.ArgumentParser, margin_m: float) -> None:
+    """--drive DRIVE [--sequence] [--margin-m] or --bbox S,W,N,E (read back by :func:`_route`)."""
+    area = parser.add_mutually_exclusive_group(required=True)
+    area.add_argument("--drive", type=Path, metavar="DRIVE", help="around this drive's route")
+    area.add_argument("--bbox", metavar="S,W,N,E", help="this box (degrees)")
+    parser.add_argument("--sequence", default=None, help="the drive's sequence (a KITTI-360 root with several)")
+    parser.add_argument("--margin-m", type=positive_float, default=margin_m,
+                        help=f"around the route (default {margin_m:g} m)")  # fmt: skip
+
+
+def _route(args: argparse.Namespace):
+    """(lat_deg, lon_deg) of --drive's route, or None with --bbox."""
+    if args.drive is None:
+        return None
+    from geoloc.io.drive import open_drive
+
+    return route_latlon(open_drive(args.drive, args.sequence))
 
 
 def _add_pose_args(parser: argparse.ArgumentParser) -> None:
@@ -154,11 +163,9 @@ def _run_fetch(args: argparse.Namespace) -> int:
         server = TileServer(args.url)
     else:
         server = TileServer(args.wms, "wms", args.layers, args.wms_version, args.wms_crs, args.image_format)
-    if args.drive is not None:
-        from geoloc.io.drive import open_drive
-
-        lat, lon = route_latlon(open_drive(args.drive, args.sequence))
-        tiles = tiles_along_route(lat, lon, args.zoom, args.margin_m)
+    route = _route(args)
+    if route is not None:
+        tiles = tiles_along_route(*route, args.zoom, args.margin_m)
         where = f"{len(tiles)} tiles within {args.margin_m:g} m of {args.drive}"
     else:
         tiles = tiles_covering(args.zoom, *_bbox(args.bbox)).tiles()
@@ -186,15 +193,8 @@ def _run_fetch(args: argparse.Namespace) -> int:
 def _run_export(args: argparse.Namespace) -> int:
     from geoloc.aerial.export import export_geotiff
 
-    if args.drive is not None:
-        from geoloc.io.drive import open_drive
-
-        lat, lon = route_latlon(open_drive(args.drive, args.sequence))
-        dlat = math.degrees(args.margin_m / EARTH_RADIUS_M)
-        dlon = dlat / math.cos(math.radians(float(np.mean(lat))))
-        bbox = (lat.min() - dlat, lon.min() - dlon, lat.max() + dlat, lon.max() + dlon)
-    else:
-        bbox = _bbox(args.bbox)
+    route = _route(args)
+    bbox = _bbox(args.bbox) if route is None else route_bbox_deg(*route, args.margin_m)
     path = export_geotiff(TileSource(args.tiles), args.out, args.crs, bbox, args.pixel_size)
     log.info("%s: %s, %g units per pixel", path, args.crs, args.pixel_size)
     return 0

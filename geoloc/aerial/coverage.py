@@ -6,11 +6,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pyproj import Geod
 
 from geoloc.aerial.tiles import TileSource, tile_path, tile_pixel_latlon
 from geoloc.geo import EARTH_RADIUS_M, LocalFrame, latlon_to_tile
 
-__all__ = ["route_latlon", "require_tiles_cover"]
+__all__ = ["route_latlon", "route_bbox_deg", "require_tiles_cover"]
 
 
 def route_latlon(drive) -> tuple[np.ndarray, np.ndarray]:
@@ -32,10 +33,12 @@ def route_latlon(drive) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(lat), np.asarray(lon)
 
 
-def _distance_km(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
-    p1, p2 = math.radians(lat1), math.radians(lat2)
-    a = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(math.radians(lon2 - lon1) / 2) ** 2
-    return 2 * EARTH_RADIUS_M * math.asin(math.sqrt(min(1.0, a))) / 1000.0
+def route_bbox_deg(lat_deg: np.ndarray, lon_deg: np.ndarray, margin_m: float) -> tuple[float, float, float, float]:
+    """(south, west, north, east) of a route grown by ``margin_m`` (metres on the sphere of Web Mercator)."""
+    dlat = math.degrees(margin_m / EARTH_RADIUS_M)
+    dlon = dlat / math.cos(math.radians(float(np.mean(lat_deg))))
+    return (float(np.min(lat_deg)) - dlat, float(np.min(lon_deg)) - dlon, float(np.max(lat_deg)) + dlat,
+            float(np.max(lon_deg)) + dlon)  # fmt: skip
 
 
 def require_tiles_cover(tiles: TileSource, drive, max_points: int = 200) -> None:
@@ -75,7 +78,7 @@ def require_tiles_cover(tiles: TileSource, drive, max_points: int = 200) -> None
     _, lon_e = tile_pixel_latlon(layout, b.x_max, b.y_max)
     clat, clon = (lat_n[0] + lat_s[-1]) / 2, (lon_w[0] + lon_e[-1]) / 2
     area = f"{lat_s[-1]:.5f}..{lat_n[0]:.5f} N, {lon_w[0]:.5f}..{lon_e[-1]:.5f} E"
-    km = _distance_km(clat, clon, float(lat[0]), float(lon[0]))
+    km = Geod(ellps="WGS84").inv(clon, clat, float(lon[0]), float(lat[0]))[2] / 1000.0
     raise ValueError(
         f"{tiles.directory}: the aerial tiles cover {area} (zoom {layout.zoom}), but {here}, {km:,.0f} km away: "
         "give the tiles of the drive's area (geoloc tiles fetch --drive DRIVE ..., or geoloc tiles import)"
