@@ -48,6 +48,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="accumulate the frames of the last S seconds (default: the model's own accumulate_s; "
                         "0: single frames)")  # fmt: skip
     p.add_argument(
+        "--grid-size-px",
+        type=int,
+        default=None,
+        metavar="G",
+        help="another ground grid (the networks are convolutional; the aerial crop grows with it)",
+    )
+    p.add_argument(
         "--towns",
         default=None,
         metavar="SEED:STYLE,...",
@@ -66,6 +73,9 @@ def main(argv: list[str] | None = None) -> int:
     drives_dirs = generate_towns(Path(args.work) / "towns", data, split="train")["train"]
     model, info = load_model(args.model)
     cfg = model.cfg if args.accumulate_s is None else replace(model.cfg, accumulate_s=args.accumulate_s)
+    if args.grid_size_px is not None:
+        margin_px = cfg.aerial_size_px - cfg.grid_size_px
+        cfg = replace(cfg, grid_size_px=args.grid_size_px, aerial_size_px=args.grid_size_px + margin_px)
     drives = build_cache(drives_dirs, Path(args.work) / "cache", cfg, progress=False)
     t_data = time.perf_counter() - t0
     n_frames = sum(len(d.frames) for d in drives)

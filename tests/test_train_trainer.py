@@ -153,6 +153,24 @@ def test_other_model_config_refuses_to_resume(fixture_data, tmp_path):
         Trainer(train_config(shapes, steps=2), drives, [], tmp_path, progress=False).fit()
 
 
+def test_init_from_fine_tunes_a_model_file(fixture_data, tmp_path):
+    """init_from starts the networks (and their EMA) from a model file's weights, also at other sizes (grid, crop:
+    the networks are convolutional); other networks are a ValueError naming the field, before any step."""
+    model, drives = fixture_data
+    src = Trainer(train_config(model, steps=2), drives, [], tmp_path / "src", progress=False).fit()
+    weights = load_model(src)[0].state_dict()
+    bigger = replace(model, grid_size_px=model.grid_size_px + 8, aerial_size_px=model.aerial_size_px + 8)
+    tr = Trainer(train_config(bigger, init_from=str(src)), drives, [], tmp_path / "ft", progress=False)
+    assert_same_tensors(tr.model.state_dict(), weights, "fine-tuned start vs model file")
+    assert_same_tensors(tr.ema.state_dict(), weights, "EMA start vs model file")
+    fresh = Trainer(train_config(bigger), drives, [], tmp_path / "fresh", progress=False)
+    assert not all(torch.equal(v, weights[k]) for k, v in fresh.model.state_dict().items())  # negative control
+    assert np.isfinite(tr.train_step()["loss"])
+    other = replace(model, feature_dim=model.feature_dim + 1)
+    with pytest.raises(ValueError, match=r"init_from: .*model\.feature_dim"):
+        Trainer(train_config(other, init_from=str(src)), drives, [], tmp_path / "bad", progress=False)
+
+
 @pytest.mark.slow
 def test_loss_goes_down(fixture_data, tmp_path):
     """Training learns on the oracle fixture: over 60 steps at lr 1e-2 the mean loss of the last 10 steps is below

@@ -124,6 +124,10 @@ class TrainConfig:
         threads: torch threads per process (0: torch's default).
         device: ``auto`` (CUDA when available, else CPU), ``cpu`` or ``cuda``; under torchrun each process takes
             GPU ``LOCAL_RANK``.
+        init_from: a model file whose weights start the training (fine-tuning, e.g. the shipped model on your own
+            drives); its networks must be those of ``model`` (backbone, widths, feature_dim), while the sizes
+            (grid, crop, search, rotations, accumulation) may differ: the networks are convolutional. None: random
+            (or ``model.backbone_weights``).
     """
 
     RANGES: ClassVar[dict[str, str]] = {
@@ -150,6 +154,19 @@ class TrainConfig:
     checkpoint_every: int = 100
     threads: int = 0
     device: str = "auto"
+    init_from: str | None = None
+
+
+def _init_weights(path: str, cfg: ModelConfig) -> dict:
+    """The state dict of model file ``path`` for networks of ``cfg``, or a ValueError naming what differs."""
+    src, _ = load_model(path)
+    for name in ("backbone", "feature_dim", "widths"):
+        if getattr(src.cfg, name) != getattr(cfg, name):
+            raise ValueError(
+                f"init_from: {path}: model.{name} is {getattr(src.cfg, name)!r} there and {getattr(cfg, name)!r} here; "
+                "fine-tuning keeps the networks"
+            )
+    return src.state_dict()
 
 
 def cell_sampler(drives: list[CachedDrive], cell_m: float) -> list[tuple[int, np.ndarray]]:
@@ -218,7 +235,10 @@ class Trainer:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
         self.device = _device(cfg.device)
-        self.model = RegistrationModel(cfg.model).to(self.device)
+        self.model = RegistrationModel(cfg.model)
+        if cfg.init_from:
+            self.model.load_state_dict(_init_weights(cfg.init_from, cfg.model))
+        self.model.to(self.device)
         self.pretrained = bool(cfg.model.backbone == "convnext_t" and cfg.model.backbone_weights)
         groups = param_groups(self.model, cfg.optim, self.pretrained)
         self.optimizer = torch.optim.RAdam(
