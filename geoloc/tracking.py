@@ -161,6 +161,9 @@ class RegistrationRecord:
         calibrated: the calibrated registration (None when skipped).
         elapsed_s: reading, networks, matching and calibration.
         accumulated: earlier frames accumulated into the registration's grid.
+        fusion_scale: the calibrated covariance is multiplied by this where the registration is fused
+            (``tracking.shared_frames_once``: an accumulated registration shares its frames with its neighbours);
+            ``calibrated.cov`` stays the calibration's, the one its coverage is judged by.
     """
 
     t_s: float
@@ -173,6 +176,7 @@ class RegistrationRecord:
     calibrated: CalibratedRegistration | None = None
     elapsed_s: float = 0.0
     accumulated: int = 0
+    fusion_scale: float = 1.0
 
     @property
     def measurement(self) -> PoseMeasurement | None:
@@ -180,7 +184,7 @@ class RegistrationRecord:
         c = self.calibrated
         if self.status != "accepted" or c is None:
             return None
-        return PoseMeasurement(self.t_s, c.xy_yaw[:2], float(c.xy_yaw[2]), c.cov, "registration")
+        return PoseMeasurement(self.t_s, c.xy_yaw[:2], float(c.xy_yaw[2]), c.cov * self.fusion_scale, "registration")
 
 
 @dataclass(frozen=True)
@@ -384,13 +388,12 @@ class FrameRegistrar:
             return skipped("no hypothesis overlaps the aerial imagery enough")
         c = calibrate_volume(scores, valid, vol.rotations_deg, vol.mpp, prior, prior_cov, self.cfg.calibration,
                              extra_cov=rel_cov if past else None)  # fmt: skip
-        if past and self.cfg.shared_frames_once:
-            c = replace(c, cov=c.cov * (1 + len(past)))
+        fusion_scale = float(1 + len(past)) if past and self.cfg.shared_frames_once else 1.0
         status, reason = ("accepted" if c.accepted else "rejected"), c.reason
         if wide and c.accepted and not c.position_measured:  # lost, the crop may sit on another stretch of road
             status, reason = "rejected", "lost: measures the position in one direction only"
         return RegistrationRecord(frame.t_s, frame.index, wide, prior, prior_cov, status, reason, c,
-                                  time.perf_counter() - t0, len(past))  # fmt: skip
+                                  time.perf_counter() - t0, len(past), fusion_scale)  # fmt: skip
 
 
 def registration_frames(drive: Drive, t0_s: float, every_n: int) -> list[Frame]:

@@ -240,6 +240,22 @@ def test_lost_from_its_own_consistency(sim_root):
     assert not runs["truth"].events
 
 
+@pytest.mark.slow
+def test_accumulated_registrations_are_fused_once_per_frame(sim_root, model):
+    """With accumulation (tracking.accumulate_s), an accumulated registration is fused with R times the frames in
+    its grid (tracking.shared_frames_once) while its record keeps the calibration's R; off: fused as calibrated."""
+    from dataclasses import replace
+
+    cfg = replace(load_tracking_config(), accumulate_s=3.0)
+    for once in (True, False):
+        _, res = run_loop(sim_root, model, cfg=replace(cfg, shared_frames_once=once))
+        acc = [r for r in res.records if r.status == "accepted" and r.accumulated > 0]
+        assert len(acc) >= 3, "no accumulated registration was accepted"
+        for r in acc:
+            k = (1 + r.accumulated) if once else 1
+            np.testing.assert_allclose(r.measurement.cov, r.calibrated.cov * k, rtol=1e-12)
+
+
 def test_streaming_tracker_live_frames_answer_as_the_drive_loop(sim_root, model):
     """A vehicle pushing IMU chunks and in-memory frames gets the same poses as track() on the recorded drive,
     each with latitude, longitude, bearing and sigmas through the anchor, and its latency."""
