@@ -4,6 +4,9 @@ shipped YAML in configs/ loading with its schema."""
 from __future__ import annotations
 
 import dataclasses
+import importlib
+import inspect
+import pkgutil
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -21,11 +24,12 @@ from factors.config import (
     MeasurementFactorConfig,
     MotionFactorConfig,
 )
-from factors.runs import ESTIMATORS, load_estimator_config, load_run_configs
+from factors.runs import ESTIMATORS, MeasurementConfig, StartConfig, load_estimator_config, load_run_configs
 from geoloc.aerial.fetch import FetchConfig
 from geoloc.calibration import CalibrationConfig
 from geoloc.config import ConfigError, check_ranges, config_dir, load_config
 from geoloc.estimation.ekf import EkfConfig
+from geoloc.estimation.validate import ValidationConfig
 from geoloc.io.dataset_config import DatasetConfig, load_dataset_config
 from geoloc.metrics import MetricsConfig
 from geoloc.model.config import ModelConfig
@@ -38,7 +42,7 @@ from geoloc.sim.route import RouteConfig
 from geoloc.sim.sensors import CameraConfig, LidarConfig, SensorConfig
 from geoloc.sim.town import STYLES, TownConfig, load_town_config
 from geoloc.sim.world import WorldConfig
-from geoloc.tracking import load_tracking_config
+from geoloc.tracking import LostConfig, TrackingConfig, load_tracking_config
 from geoloc.train.data import TrainDataConfig
 from geoloc.train.samples import AugmentConfig
 from geoloc.train.trainer import OptimConfig, TrainConfig, ValConfig
@@ -205,40 +209,40 @@ def test_estimator_overrides_out_of_range():
 
 # ---------------------------------------------------------------- every touched schema
 
-SCHEMAS = [
-    EkfConfig,
-    ImuPreintegrationConfig,
-    InitialPriorConfig,
-    MeasurementFactorConfig,
-    MotionFactorConfig,
-    ConstraintConfig,
-    GraphConfig,
-    Isam2Config,
-    BatchConfig,
-    Isam2EstimatorConfig,
-    BatchEstimatorConfig,
-    MetricsConfig,
-    AerialConfig,
-    SimulationConfig,
-    WorldConfig,
-    RigConfig,
-    RouteConfig,
-    LidarConfig,
-    CameraConfig,
-    SensorConfig,
-    SpeedProfileConfig,
-    ImuNoiseConfig,
-    TownConfig,
-    AugmentConfig,
-    TrainDataConfig,
-    OptimConfig,
-    ValConfig,
-    TrainConfig,
-    ModelConfig,
-    DatasetConfig,
-    LidarOdometryConfig,
-    FetchConfig,
-]
+
+def _holds_schema(cls: type) -> bool:
+    """A ``...Config`` dataclass with a field whose default is a dataclass declaring ``RANGES`` (GraphConfig,
+    SensorConfig; not RunConfigs, a run's loaded configs)."""
+    if not cls.__name__.endswith("Config"):
+        return False
+    for f in dataclasses.fields(cls):
+        if f.default_factory is not dataclasses.MISSING and "RANGES" in vars(type(f.default_factory())):
+            return True
+    return False
+
+
+def _discover_schemas() -> list[type]:
+    """Every config dataclass of geoloc/ and factors/ that declares ``RANGES`` or holds a nested schema: found by
+    walking the packages, so a new schema is checked without being listed here."""
+    found = {}
+    for pkg in ("geoloc", "factors"):
+        for info in pkgutil.walk_packages(importlib.import_module(pkg).__path__, pkg + "."):
+            mod = importlib.import_module(info.name)
+            for obj in vars(mod).values():
+                if inspect.isclass(obj) and dataclasses.is_dataclass(obj) and obj.__module__ == mod.__name__:
+                    if "RANGES" in vars(obj) or _holds_schema(obj):
+                        found[f"{obj.__module__}.{obj.__qualname__}"] = obj
+    return [found[k] for k in sorted(found)]
+
+
+SCHEMAS = _discover_schemas()
+
+
+def test_discovery_finds_the_known_schemas():
+    """The walk sees schemas of both packages, nested ones and top-level ones (guards the discovery itself)."""
+    names = {s.__name__ for s in SCHEMAS}
+    assert {"EkfConfig", "GraphConfig", "TrackingConfig", "CalibrationConfig", "ModelConfig", "TrainConfig"} <= names
+    assert len(SCHEMAS) >= 38
 
 
 def _default(schema):
@@ -285,6 +289,12 @@ BAD = [
     (MotionFactorConfig, "robust_k=0", None),
     (LidarOdometryConfig, "min_inlier_fraction=1.5", None),
     (FetchConfig, "rate_limit_per_s=0", None),
+    (MeasurementConfig, "position_sigma_m=0", None),
+    (StartConfig, "min_chord_m=-1", None),
+    (CalibrationConfig, "unmeasured_spread=1.5", None),
+    (ValidationConfig, "min_measurement_share=2", None),
+    (LostConfig, "nis_probability=1", None),
+    (TrackingConfig, "calibration.cov_scale=0", None),
 ]
 
 
@@ -298,9 +308,10 @@ def test_schema_rejects_a_bad_value(schema, override, path):
             load_config(schema, path, [override])
 
 
-def test_every_touched_schema_has_a_bad_value_test():
+def test_every_schema_has_a_bad_value_test():
     ranged = {s for s in SCHEMAS if getattr(s, "RANGES", None)}
-    assert ranged <= {s for s, _, _ in BAD}
+    missing = sorted(s.__name__ for s in ranged - {s for s, _, _ in BAD})
+    assert not missing, f"schemas without a bad-value case in BAD: {missing}"
 
 
 def test_ranges_of_optional_fields():
@@ -340,6 +351,7 @@ LOADERS = {
     "train/default.yaml": _load_train,
     "train/paper.yaml": _load_train,
     "train/accumulate.yaml": _load_train,
+    "train/accumulate_wide.yaml": _load_train,
 }
 
 
