@@ -78,13 +78,15 @@ class CalibrationConfig:
         "max_mahalanobis_sq": ">0",
     }
 
-    sharpness: float = 150.0
-    cov_scale: float = 1.0
+    # the values of configs/calibration.yaml (tested equal): sharpness, cov_scale and min_prominence are fitted
+    # for the shipped model (benchmarks/bench_calibration.py --fit); the paper's is sharpness 1, cov_scale 1
+    sharpness: float = 100.0
+    cov_scale: float = 0.221
     unmeasured_spread: float = 0.25
     rival_ratio: float = 0.1
     rival_distance_m: float = 2.0
     max_translation_sigma_m: float = 3.0
-    min_prominence: float = 0.0
+    min_prominence: float = 0.3
     max_mahalanobis_sq: float = 16.27  # chi2_quantile(0.999, 3)
     z_from: str = "likelihood"
 

@@ -28,7 +28,8 @@ def gaussian_scores(mu_crop: np.ndarray, cov_crop: np.ndarray, rotations_deg=ROT
     return 2.0 * np.exp(-0.5 * m2) - 1.0
 
 
-PAPER = CalibrationConfig(sharpness=1.0)  # L = S + 1: the scores below are that Gaussian
+# the paper's: L = S + 1 (the scores below are that Gaussian), cov(L) as it is, no prominence rule
+PAPER = CalibrationConfig(sharpness=1.0, cov_scale=1.0, min_prominence=0.0)
 
 
 def crop_cov(out, yaw: float) -> np.ndarray:
@@ -125,7 +126,7 @@ def test_rejection_heuristics():
     # flat: noise ripples of 1 % over a constant score, no direction of translation measured
     rng = np.random.default_rng(0)
     flat = 0.4 + 0.01 * rng.uniform(size=good.shape)
-    out = calibrate_volume(flat, valid, ROT, MPP, np.zeros(3), prior_cov, CalibrationConfig(sharpness=150.0))
+    out = calibrate_volume(flat, valid, ROT, MPP, np.zeros(3), prior_cov, replace(PAPER, sharpness=150.0))
     assert not out.accepted and "no direction of translation" in out.reason
     # broad: measured, but a sigma of 3 m in its best direction
     broad = gaussian_scores(np.zeros(3), np.diag([3.0, 3.0, math.radians(1.0)]) ** 2)
@@ -138,7 +139,7 @@ def test_rejection_heuristics():
     # far from a tight prior: a sharp likelihood peaking 10 m from a 1.5 m prior
     far = 0.5 * (gaussian_scores(np.array([10.0, 0.0, 0.0]), C) + 1.0)
     tight = np.diag([1.5, 1.5, math.radians(2.0)]) ** 2
-    out = calibrate_volume(far, valid, ROT, MPP, np.zeros(3), tight, CalibrationConfig(sharpness=50.0))
+    out = calibrate_volume(far, valid, ROT, MPP, np.zeros(3), tight, replace(PAPER, sharpness=50.0))
     assert abs(out.xy_yaw[0] - 10.0) < 0.2
     assert not out.accepted and "far from the prior" in out.reason
 
@@ -153,7 +154,7 @@ def test_floor_per_rotation_step_after_the_scale():
         spike[r, D, D] = 1.0
         for scale in (0.1, 1.0):
             out = calibrate_volume(spike, np.ones_like(spike, bool), rot, MPP, np.zeros(3), np.eye(3),
-                                   CalibrationConfig(sharpness=150.0, cov_scale=scale))  # fmt: skip
+                                   replace(PAPER, sharpness=150.0, cov_scale=scale))  # fmt: skip
             np.testing.assert_allclose(np.diag(out.cov), [MPP**2 / 12, MPP**2 / 12, widths[r] ** 2 / 12], rtol=1e-3)
             assert np.linalg.eigvalsh(out.cov).min() > 0
 

@@ -381,3 +381,36 @@ def test_shipped_estimator_yaml_equals_the_code_defaults(name):
             yield f"{prefix[:-1]}: yaml {a!r}, code {b!r}"
 
     assert list(differences(load_estimator_config(name), _schema(name)())) == []
+
+
+# ---------------------------------------------------------------- one source per value
+
+
+@pytest.mark.parametrize(
+    "schema, rel",
+    [
+        (CalibrationConfig, "calibration.yaml"),
+        (TrackingConfig, "tracking.yaml"),
+        (EkfConfig, "estimators/ekf.yaml"),
+        (Isam2EstimatorConfig, "estimators/isam2.yaml"),
+        (BatchEstimatorConfig, "estimators/batch.yaml"),
+        (GraphConfig, "estimators/graph.yaml"),
+        (SimulationConfig, "sim/default.yaml"),
+        (ImuNoiseConfig, "sim/imu_noise.yaml"),
+    ],
+    ids=lambda v: getattr(v, "__name__", v),
+)
+def test_schema_defaults_are_the_shipped_defaults_file(schema, rel):
+    """A library user who builds a config in code gets what the command line gets from its defaults file (the
+    fitted calibration included): every value of the schema's defaults equals the file's. The recipes (train/,
+    profiles/, datasets/, the town styles) are variants on top of the defaults, not defaults themselves."""
+    loaded = LOADERS[rel](rel)
+    diffs = _differences(schema(), loaded)
+    assert not diffs, f"{rel} and {schema.__name__}() differ: {diffs}"
+
+
+def _differences(a, b, path: str = "") -> list[str]:
+    if dataclasses.is_dataclass(a) and type(a) is type(b):
+        return [d for f in dataclasses.fields(a) for d in _differences(getattr(a, f.name), getattr(b, f.name),
+                                                                     f"{path}.{f.name}")]  # fmt: skip
+    return [] if a == b else [f"{path or 'value'}: {a!r} in code, {b!r} in the file"]
