@@ -9,4 +9,5 @@ rival_distance_m: 2.0
 max_translation_sigma_m: 3.0  # reject: the best-measured translation direction is less sure than this
 min_prominence: 0.3           # reject: the best score stands less than this above the volume's median (fitted)
 max_mahalanobis_sq: 16.27     # reject: z this far from the prior (chi2 99.9 %, 3 dof)
+separate_heading: false       # judge translation and heading spreads apart (measured, see README)
 z_from: likelihood            # likelihood (the frame's own mode) | map (the posterior's, the paper's)

@@ -63,6 +63,9 @@ class CalibrationConfig:
         max_mahalanobis_sq: reject when ``z``'s squared Mahalanobis distance to the prior (under
             ``Sigma_prior + R``, the measured directions) exceeds this (16.27: the 99.9 % quantile of 3 degrees of
             freedom).
+        separate_heading: judge the translation's and the heading's spreads apart (an unmeasured direction is
+            a pure translation or the heading), not as eigen-directions of the joint (x, y, yaw) spread, whose
+            along-road direction carries a trace of yaw that leaves heading and along-road position mixed.
         z_from: ``likelihood``: ``z`` is the likelihood's mode (the prior does not pull it, so an estimator that
             fuses ``z`` with its prior does not count the prior twice); ``map``: the posterior's (the paper's).
     """
@@ -88,6 +91,7 @@ class CalibrationConfig:
     max_translation_sigma_m: float = 3.0
     min_prominence: float = 0.3
     max_mahalanobis_sq: float = 16.27  # chi2_quantile(0.999, 3)
+    separate_heading: bool = False
     z_from: str = "likelihood"
 
     def __post_init__(self):
@@ -173,7 +177,12 @@ def _rivals(log_l: np.ndarray, h: np.ndarray, z: np.ndarray, cfg: CalibrationCon
 
 
 def _measured_information(
-    cov_l: np.ndarray, R: np.ndarray, ceiling: np.ndarray, spread: float, rival_dirs: list[np.ndarray]
+    cov_l: np.ndarray,
+    R: np.ndarray,
+    ceiling: np.ndarray,
+    spread: float,
+    rival_dirs: list[np.ndarray],
+    separate_heading: bool = False,
 ) -> tuple[np.ndarray, int, np.ndarray]:
     """The information matrix of ``R`` with the unmeasured directions removed, how many there are, and the
     projection (3, 3) onto the measured directions.
@@ -182,11 +191,24 @@ def _measured_information(
     an eigen-direction of ``cov_l`` with a variance above ``spread`` there, and the direction to each rival mode
     ((x, y, yaw) offsets), are projected out of the information and given ``UNMEASURED_INFORMATION`` instead."""
     s = np.sqrt(ceiling)
-    w, V = np.linalg.eigh(cov_l / np.outer(s, s))
-    dirs = [V[:, k] for k in range(3) if w[k] > spread]
+    scaled = cov_l / np.outer(s, s)
+    # separate_heading: translation and heading are judged apart (marginal spreads). An eigen-direction of the
+    # joint spread along a road carries a trace of yaw; removing it leaves a "measured" mix of heading and
+    # along-road position, through which an estimator that knows its heading reads the registration's heading
+    # error as a position along the road (1-2 m pulls on rural_8006's open field)
+    if separate_heading:
+        w, V = np.linalg.eigh(scaled[:2, :2])
+        dirs = [np.array([V[0, k], V[1, k], 0.0]) for k in range(2) if w[k] > spread]
+        if scaled[2, 2] > spread:
+            dirs.append(np.array([0.0, 0.0, 1.0]))
+    else:
+        w, V = np.linalg.eigh(scaled)
+        dirs = [V[:, k] for k in range(3) if w[k] > spread]
     kept: list[np.ndarray] = []  # rival directions more than 45 deg apart (a ridge's rivals are one direction)
     for d in rival_dirs:
         u = d / s
+        if separate_heading and np.hypot(u[0], u[1]) >= abs(u[2]):  # a stretch of road further on: a translation
+            u = np.array([u[0], u[1], 0.0])
         u = u / np.linalg.norm(u)
         if all(abs(float(u @ e)) < math.cos(math.radians(45.0)) for e in kept):
             kept.append(u)
@@ -278,7 +300,12 @@ def calibrate_volume(
     ceiling = _search_ceiling(rotations_deg, D, mpp)
     rivals = _rivals(log_l, h, z_l, cfg)
     info, n_unmeasured, measured = _measured_information(
-        cov_l, cfg.cov_scale * cov_l + np.diag(floor), ceiling, cfg.unmeasured_spread, [r[1] for r in rivals]
+        cov_l,
+        cfg.cov_scale * cov_l + np.diag(floor),
+        ceiling,
+        cfg.unmeasured_spread,
+        [r[1] for r in rivals],
+        cfg.separate_heading,
     )
     # z says nothing where nothing is measured: there it is the prior's (the crop's origin), so no estimator takes
     # a lever arm from a mode tens of metres down the road (a Pose3 factor's logarithm would couple it into yaw)

@@ -87,6 +87,33 @@ def test_a_ridge_along_the_road_measures_only_across_it():
         assert out.accepted and not out.position_measured
 
 
+def test_separate_heading_keeps_the_along_road_direction_free_of_heading():
+    """A broad ridge along the road (sigma 5 m) whose flat direction carries a trace of yaw (forward-yaw correlation
+    0.5): judged as
+    eigen-directions of the joint spread, the measured information ties the heading to the along-road position
+    (an estimator that knows its heading would read a position from it); judged apart (separate_heading), the
+    along-road direction is a pure translation: no forward-yaw information, the heading still measured."""
+    sf, sy = 5.0, math.radians(1.0)
+    C = np.diag([sf**2, 0.16, sy**2])
+    C[0, 2] = C[2, 0] = 0.5 * sf * sy
+    ridge = gaussian_scores(np.zeros(3), C)
+    valid = np.ones_like(ridge, bool)
+
+    def info(separate: bool) -> np.ndarray:
+        out = calibrate_volume(
+            ridge, valid, ROT, MPP, np.zeros(3), np.eye(3), replace(PAPER, separate_heading=separate)
+        )
+        assert out.accepted and out.unmeasured == 1 and not out.position_measured
+        return np.linalg.inv(crop_cov(out, 0.0))
+
+    joint, apart = info(False), info(True)
+    # forward information conditional on a known heading: sigma of the along-road position it gives
+    sigma_joint_m, sigma_apart_m = 1 / math.sqrt(joint[0, 0]), 1 / math.sqrt(apart[0, 0])
+    assert sigma_joint_m < 30.0, "negative control: the joint eigen-direction leaves heading and position mixed"
+    assert sigma_apart_m > 50.0 and abs(apart[0, 2]) / math.sqrt(apart[0, 0] * apart[2, 2]) < 0.05
+    assert 1 / math.sqrt(apart[2, 2]) < math.radians(2.0)  # the heading is still measured
+
+
 def test_a_rival_mode_along_the_road_is_not_measured():
     """Two peaks 10 m apart along the road, the second half as likely: along-road unmeasured (z there the prior's),
     across measured; ``map`` picks the mode near the prior. A rival below ``rival_ratio`` leaves the peak measured
