@@ -397,13 +397,15 @@ def test_shipped_estimator_yaml_equals_the_code_defaults(name):
         (GraphConfig, "estimators/graph.yaml"),
         (SimulationConfig, "sim/default.yaml"),
         (ImuNoiseConfig, "sim/imu_noise.yaml"),
+        (TrainConfig, "train/default.yaml"),
     ],
     ids=lambda v: getattr(v, "__name__", v),
 )
 def test_schema_defaults_are_the_shipped_defaults_file(schema, rel):
     """A library user who builds a config in code gets what the command line gets from its defaults file (the
-    fitted calibration included): every value of the schema's defaults equals the file's. The recipes (train/,
-    profiles/, datasets/, the town styles) are variants on top of the defaults, not defaults themselves."""
+    fitted calibration and the shipped model's training recipe included): every value of the schema's defaults equals
+    the file's. The other recipes (train/paper.yaml, train/accumulate*.yaml, profiles/, datasets/, the town styles)
+    are variants on top of the defaults, not defaults themselves."""
     loaded = LOADERS[rel](rel)
     diffs = _differences(schema(), loaded)
     assert not diffs, f"{rel} and {schema.__name__}() differ: {diffs}"

@@ -26,6 +26,14 @@ class TownSpec:
     style: str
 
 
+_DEFAULT_TRAIN = [(101, "urban"), (102, "suburban"), (103, "rural"), (104, "urban"), (105, "suburban"), (106, "rural"),
+                  (107, "urban"), (108, "suburban"), (109, "rural"), (110, "urban"), (111, "rural"), (112, "suburban"),
+                  (113, "rural"), (114, "urban"), (115, "rural"), (116, "suburban")]  # fmt: skip
+# one rendered frame a second, cameras at the model's input resolution, aerial tiles 60 m around the route
+_DEFAULT_SIM_OVERRIDES = ("render_every=10", "rig.perspective_width_px=352", "rig.perspective_height_px=94",
+                          "rig.fisheye_size_px=176", "aerial.margin_m=60.0", "preview=false")  # fmt: skip
+
+
 @dataclass
 class TrainDataConfig:
     """Which towns to simulate and how.
@@ -45,10 +53,12 @@ class TrainDataConfig:
         "duration_s": ">0",
     }
 
-    train: list[TownSpec] = field(default_factory=list)
-    val: list[TownSpec] = field(default_factory=list)
+    # the shipped model's recipe (configs/train/default.yaml; tested equal)
+    train: list[TownSpec] = field(default_factory=lambda: [TownSpec(s, st) for s, st in _DEFAULT_TRAIN])
+    val: list[TownSpec] = field(default_factory=lambda: [TownSpec(201, "urban"), TownSpec(202, "suburban"),
+                                                          TownSpec(203, "rural")])  # fmt: skip
     duration_s: float = 120.0
-    sim_overrides: list[str] = field(default_factory=list)
+    sim_overrides: list[str] = field(default_factory=lambda: list(_DEFAULT_SIM_OVERRIDES))
     train_drives: list[str] = field(default_factory=list)
     val_drives: list[str] = field(default_factory=list)
 

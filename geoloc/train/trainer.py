@@ -43,7 +43,8 @@ class OptimConfig:
     """The paper's recipe (IV-B).
 
     Attributes:
-        lr: initial learning rate of the cosine schedule (paper 3e-4).
+        lr: initial learning rate of the cosine schedule (paper 3e-4, for a pretrained encoder; the small network
+            trains from scratch at 1e-3).
         weight_decay: decoupled weight decay (paper 1e-3).
         layer_decay: learning-rate decay per encoder layer group towards the input, for a pretrained encoder
             (paper 0.8); ignored for the small network, which trains from scratch.
@@ -65,7 +66,7 @@ class OptimConfig:
         "grad_clip": ">=0",
     }
 
-    lr: float = 3e-4
+    lr: float = 1e-3
     weight_decay: float = 1e-3
     layer_decay: float = 0.8
     ema_decay: float = 0.999
@@ -97,7 +98,7 @@ class ValConfig:
     }
 
     every_steps: int = 500
-    frames: int = 48
+    frames: int = 120
     prior_offset_m: float = 8.0
     prior_offset_deg: float = 5.0
     select: list[str] = field(default_factory=lambda: ["recall_1m", "recall_3m"])
@@ -146,10 +147,10 @@ class TrainConfig:
     optim: OptimConfig = field(default_factory=OptimConfig)
     val: ValConfig = field(default_factory=ValConfig)
     seed: int = 0
-    steps: int = 4000
+    steps: int = 6000
     batch_size: int = 1
     alpha: float = 0.3
-    train_rotations: int = 0
+    train_rotations: int = 11
     cell_m: float = 75.0
     checkpoint_every: int = 100
     threads: int = 0
