@@ -80,3 +80,15 @@ def test_batch_and_inference_accumulate_the_same_grid():
         vol = model(aerial_q, valid, [g], rot, cfg.search_px, cfg.alpha)
         vol2 = reg.volume_of_points(PointSet.concat(sets), crop)
     torch.testing.assert_close(vol.scores, vol2.scores, atol=1e-5, rtol=0)
+
+
+def test_window_indices():
+    """The frames before frame i within the window, newest first, at most max_frames; none when off."""
+    from geoloc.model.accumulation import window_indices
+
+    t_s = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.5])
+    assert window_indices(t_s, 5, 4.0, 10) == [4, 3, 2]  # 5.5 - 1.0 = 4.5 s is outside
+    assert window_indices(t_s, 5, 4.0, 2) == [4, 3]
+    assert window_indices(t_s, 4, 4.0, 10) == [3, 2, 1, 0]  # exactly 4 s is inside
+    assert window_indices(t_s, 0, 4.0, 10) == []
+    assert window_indices(t_s, 5, 0.0, 10) == [] and window_indices(t_s, 5, 4.0, 0) == []

@@ -21,7 +21,20 @@ import numpy as np
 from geoloc.geometry import relative_xy_yaw
 from geoloc.model.registration import PointSet
 
-__all__ = ["FrameWindow", "noisy_relative_xy_yaw"]
+__all__ = ["FrameWindow", "noisy_relative_xy_yaw", "window_indices"]
+
+
+def window_indices(t_s: np.ndarray, i: int, accumulate_s: float, max_frames: int) -> list[int]:
+    """The frames accumulated with frame ``i`` of a recording: those before it within ``accumulate_s`` of its time,
+    newest first, at most ``max_frames`` (none when either is 0). ``t_s``: frame times, increasing, shape (F,)."""
+    out: list[int] = []
+    if accumulate_s <= 0:
+        return out
+    for j in range(i - 1, -1, -1):
+        if float(t_s[i] - t_s[j]) > accumulate_s + 1e-6 or len(out) >= max_frames:
+            break
+        out.append(j)
+    return out
 
 
 def noisy_relative_xy_yaw(

@@ -13,7 +13,7 @@ import torch
 from geoloc.aerial import TileSource
 from geoloc.geo import LocalFrame
 from geoloc.geometry import wrap_angle_rad
-from geoloc.model.accumulation import noisy_relative_xy_yaw
+from geoloc.model.accumulation import noisy_relative_xy_yaw, window_indices
 from geoloc.model.config import ModelConfig
 from geoloc.model.drive_registration import draw_prior, recall_summary
 from geoloc.model.registration import PointSet, RegistrationModel, Registrator
@@ -59,6 +59,29 @@ class EvalResult:
         return out
 
 
+class _Window:
+    """The accumulation window of cached frames, as the closed loop keeps it: each frame lifted once, the earlier
+    frames of the window (:func:`geoloc.model.accumulation.window_indices`) moved into a frame's body frame by the
+    ground truth's relative motion with a drawn error of ``relative_noise`` = (m per s, deg per s)."""
+
+    def __init__(self, reg: Registrator, drives: list[CachedDrive], relative_noise: tuple[float, float]):
+        self.reg, self.drives, self.relative_noise = reg, drives, relative_noise
+        self.accumulating = reg.cfg.accumulate_s > 0 and reg.cfg.accumulate_max_frames > 0
+        self._lifted: dict[tuple[int, int], PointSet] = {}
+
+    def lift(self, d: int, j: int) -> PointSet:
+        if (d, j) not in self._lifted:
+            self._lifted[(d, j)] = self.reg.lift(load_ground(self.drives[d].frame_path(j)))
+        return self._lifted[(d, j)]
+
+    def past(self, d: int, i: int, rng: np.random.Generator) -> list[PointSet]:
+        drive, cfg = self.drives[d], self.reg.cfg
+        truth = drive.xy_yaw[i]
+        return [self.lift(d, j).moved(noisy_relative_xy_yaw(truth, drive.xy_yaw[j], float(drive.t_s[i] - drive.t_s[j]),
+                                                           *self.relative_noise, rng))
+                for j in window_indices(drive.t_s, i, cfg.accumulate_s, cfg.accumulate_max_frames)]  # fmt: skip
+
+
 def evaluate_cached(
     model: RegistrationModel | None,
     cfg: ModelConfig,
@@ -85,13 +108,7 @@ def evaluate_cached(
     if n_frames < len(index):
         index = [index[k] for k in np.linspace(0, len(index) - 1, n_frames).round().astype(int)]
     tiles = {d: TileSource(drive.tiles_dir) for d, drive in enumerate(drives)}
-    lifted: dict[tuple[int, int], PointSet] = {}
-
-    def lift(d: int, j: int) -> PointSet:  # each frame lifted once, as a tracker keeps them
-        if (d, j) not in lifted:
-            lifted[(d, j)] = reg.lift(load_ground(drives[d].frame_path(j)))
-        return lifted[(d, j)]
-
+    window = _Window(reg, drives, relative_noise)
     rows = []
     with torch.inference_mode():
         for d, i in index:
@@ -99,13 +116,7 @@ def evaluate_cached(
             rng = np.random.default_rng([seed, d, int(drive.frames[i])])
             truth = drive.xy_yaw[i]
             prior = draw_prior(truth, prior_offset_m, prior_offset_deg, rng)
-            past = []
-            for j in range(i - 1, -1, -1) if cfg.accumulate_s > 0 else ():
-                dt = float(drive.t_s[i] - drive.t_s[j])
-                if dt > cfg.accumulate_s + 1e-6 or len(past) >= cfg.accumulate_max_frames:
-                    break
-                rel = noisy_relative_xy_yaw(truth, drive.xy_yaw[j], dt, *relative_noise, rng)
-                past.append(lift(d, j).moved(rel))
+            past = window.past(d, i, rng)
             ground = load_ground(drive.frame_path(i))
             t0 = time.perf_counter()
             crop = tiles[d].crop_local(LocalFrame(drive.anchor), *prior, cfg.mpp, cfg.aerial_size_px)
@@ -169,13 +180,7 @@ def collect_volumes(
     relative_noise = (aug.accumulate_noise_m_per_s, aug.accumulate_noise_deg_per_s)
     device = next(model.parameters()).device.type if model is not None else "cpu"
     reg = Registrator(model, cfg, method=method, device=device)
-    lifted: dict[tuple[int, int], PointSet] = {}
-
-    def lift(d: int, j: int) -> PointSet:
-        if (d, j) not in lifted:
-            lifted[(d, j)] = reg.lift(load_ground(drives[d].frame_path(j)))
-        return lifted[(d, j)]
-
+    window = _Window(reg, drives, relative_noise)
     index = [(d, i) for d, drive in enumerate(drives) for i in range(len(drive.frames))]
     if n_frames < len(index):
         index = [index[k] for k in np.linspace(0, len(index) - 1, n_frames).round().astype(int)]
@@ -190,15 +195,8 @@ def collect_volumes(
             prior = truth + L @ rng.normal(size=3)
             prior[2] = wrap_angle_rad(prior[2])
             crop = tiles[d].crop_local(LocalFrame(drive.anchor), *prior, cfg.mpp, cfg.aerial_size_px)
-            if cfg.accumulate_s > 0 and cfg.accumulate_max_frames > 0:
-                past = []
-                for j in range(i - 1, -1, -1):
-                    dt = float(drive.t_s[i] - drive.t_s[j])
-                    if dt > cfg.accumulate_s + 1e-6 or len(past) >= cfg.accumulate_max_frames:
-                        break
-                    past.append(lift(d, j).moved(noisy_relative_xy_yaw(truth, drive.xy_yaw[j], dt, *relative_noise,
-                                                                       rng)))  # fmt: skip
-                vol = reg.volume_of_points(PointSet.concat([lift(d, i), *past]), crop)
+            if window.accumulating:
+                vol = reg.volume_of_points(PointSet.concat([window.lift(d, i), *window.past(d, i, rng)]), crop)
             else:
                 vol = reg.volume(load_ground(drive.frame_path(i)), crop)
             scores.append(vol.scores[0].float().cpu().numpy())

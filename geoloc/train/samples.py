@@ -27,7 +27,7 @@ import torch
 from geoloc.aerial import TileSource
 from geoloc.geo import LocalFrame
 from geoloc.geometry import rot_z
-from geoloc.model.accumulation import noisy_relative_xy_yaw
+from geoloc.model.accumulation import noisy_relative_xy_yaw, window_indices
 from geoloc.model.config import ModelConfig
 from geoloc.model.registration import PointSet, aerial_batch, ground_batch
 from geoloc.train.cache import CachedDrive, load_ground
@@ -136,10 +136,7 @@ class SampleMaker:
         """The earlier frames accumulated with frame ``i`` and each one's pose in frame ``i``'s body frame
         ((x_m, y_m, yaw_rad), the ground truth's relative motion with a drawn error), newest first."""
         cfg, aug = self.cfg, self.augment
-        if cfg.accumulate_s <= 0 or cfg.accumulate_max_frames < 1:
-            return []
-        js = [j for j in range(i - 1, -1, -1) if drive.t_s[i] - drive.t_s[j] <= cfg.accumulate_s + 1e-6]
-        js = js[: cfg.accumulate_max_frames]
+        js = window_indices(drive.t_s, i, cfg.accumulate_s, cfg.accumulate_max_frames)
         if js and rng.random() >= aug.accumulate_keep:
             js = js[: int(rng.integers(len(js)))]
         out = []
