@@ -93,9 +93,9 @@ def test_separate_heading_keeps_the_along_road_direction_free_of_heading():
     eigen-directions of the joint spread, the measured information ties the heading to the along-road position
     (an estimator that knows its heading would read a position from it); judged apart (separate_heading), the
     along-road direction is a pure translation: no forward-yaw information, the heading still measured."""
-    sf, sy = 5.0, math.radians(1.0)
-    C = np.diag([sf**2, 0.16, sy**2])
-    C[0, 2] = C[2, 0] = 0.5 * sf * sy
+    sigma_fwd_m, sigma_yaw_rad = 5.0, math.radians(1.0)
+    C = np.diag([sigma_fwd_m**2, 0.16, sigma_yaw_rad**2])
+    C[0, 2] = C[2, 0] = 0.5 * sigma_fwd_m * sigma_yaw_rad
     ridge = gaussian_scores(np.zeros(3), C)
     valid = np.ones_like(ridge, bool)
 
