@@ -134,9 +134,14 @@ class ConstraintConfig:
         nonholonomic_form: ``chord`` (a ``BetweenFactorPose3`` between consecutive poses: the translation runs
             along the chord that bisects the relative rotation, in the poses' own frames) or ``velocity`` (a prior
             on the world velocity across the *predicted* heading, frozen when made; batch refreezes it).
-        lateral_sigma_mps: sigma of the sideways body velocity (the chord's sideways sigma is it times the
-            epoch interval).
-        vertical_sigma_mps: sigma of the vertical body velocity (likewise).
+        lateral_sigma_mps: sigma of the sideways body velocity.
+        vertical_sigma_mps: sigma of the vertical body velocity.
+        correlation_s: the chord form's correlation time, how long a violation lasts (the body pitching for
+            the seconds it brakes or accelerates, sideslip through a bend). The chord is stated between every two
+            epochs, so its sigma is the velocity sigma times ``sqrt(2 * correlation_s * dt)``: the same
+            information per second of driving at any epoch rate. 2 s: at 10 Hz epochs the sigma is 0.63 m/s
+            times 0.1 s for a velocity sigma of 0.1 m/s (the product alone would count one pitch of the body ten
+            times a second), at 1 s epochs 0.2 m/s times 1 s.
     """
 
     RANGES: ClassVar[dict[str, str]] = {
@@ -144,6 +149,7 @@ class ConstraintConfig:
         "roll_pitch_sigma_rad": ">=0",
         "lateral_sigma_mps": ">0",
         "vertical_sigma_mps": ">0",
+        "correlation_s": ">0",
     }
 
     z_sigma_m: float = 5.0
@@ -152,6 +158,7 @@ class ConstraintConfig:
     nonholonomic_form: str = "chord"
     lateral_sigma_mps: float = 0.1
     vertical_sigma_mps: float = 0.1
+    correlation_s: float = 2.0
 
 
 @dataclass

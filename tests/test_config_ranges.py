@@ -262,6 +262,7 @@ BAD = [
     (InitialPriorConfig, "z_sigma_m=0", None),
     (MeasurementFactorConfig, "loose_sigma=-1", None),
     (ConstraintConfig, "lateral_sigma_mps=0", None),
+    (ConstraintConfig, "correlation_s=0", None),
     (GraphConfig, "prior.roll_pitch_sigma_rad=-0.1", None),
     (Isam2Config, "gate_probability=0", None),
     (BatchConfig, "relative_error_tol=-1e-5", None),

@@ -32,5 +32,8 @@ constraints:
   roll_pitch_sigma_rad: 0.1         # weak attitude prior, body z near world up (0: off)
   nonholonomic: true                # no sideways / vertical body motion
   nonholonomic_form: chord          # chord (between consecutive poses, nothing frozen) | velocity (frozen heading)
-  lateral_sigma_mps: 0.1
+  lateral_sigma_mps: 0.1            # body velocity sideways and vertically, m/s
   vertical_sigma_mps: 0.1
+  correlation_s: 2.0                # how long a violation lasts (braking, a bend): the chord's sigma is the
+                                    # velocity sigma times sqrt(2 correlation_s dt), the same information per second
+                                    # at any epoch rate (docs/estimators.md)
