@@ -136,12 +136,13 @@ class ConstraintConfig:
             on the world velocity across the *predicted* heading, frozen when made; batch refreezes it).
         lateral_sigma_mps: sigma of the sideways body velocity.
         vertical_sigma_mps: sigma of the vertical body velocity.
-        correlation_s: the chord form's correlation time, how long a violation lasts (the body pitching for
-            the seconds it brakes or accelerates, sideslip through a bend). The chord is stated between every two
-            epochs, so its sigma is the velocity sigma times ``sqrt(2 * correlation_s * dt)``: the same
-            information per second of driving at any epoch rate. 2 s: at 10 Hz epochs the sigma is 0.63 m/s
-            times 0.1 s for a velocity sigma of 0.1 m/s (the product alone would count one pitch of the body ten
-            times a second), at 1 s epochs 0.2 m/s times 1 s.
+        correlation_s: None (default): each chord's sigma is the velocity sigma times the epoch interval, as if
+            every epoch's violation were independent. A number: the chord form's correlation time, how long a
+            violation lasts (the body pitching for the seconds it brakes, sideslip through a bend), and the
+            sigma is the velocity sigma times ``sqrt(2 * correlation_s * dt)``: the same information per second
+            of driving at any epoch rate. Measured (README, "What moves the causal estimators on rural roads"):
+            2 s helps online iSAM2 on rural development drives where the simulated body pitches as it brakes,
+            and costs 20-25 % on the robustness matrix, whose bodies never pitch; so it is not the default.
     """
 
     RANGES: ClassVar[dict[str, str]] = {
@@ -158,7 +159,7 @@ class ConstraintConfig:
     nonholonomic_form: str = "chord"
     lateral_sigma_mps: float = 0.1
     vertical_sigma_mps: float = 0.1
-    correlation_s: float = 2.0
+    correlation_s: float | None = None
 
 
 @dataclass

@@ -67,15 +67,16 @@ def nonholonomic_chord(
     A vehicle on an arc of constant curvature moves along the chord that bisects its relative rotation: in the
     frame of the earlier pose, the translation to the later one is ``chord_m * H @ e_x`` with ``H`` the half of
     ``R_prev_cur``. The factor is a ``BetweenFactorPose3`` on that relative pose whose information is only across
-    the chord (sideways ``lateral_sigma_mps``, vertical ``vertical_sigma_mps``, each times
-    ``sqrt(2 * correlation_s * dt_s)``); along it and in rotation it is loose (the IMU factor decides those).
+    the chord (sideways ``lateral_sigma_mps``, vertical ``vertical_sigma_mps``, each times ``dt_s``, or with
+    ``correlation_s`` set times ``sqrt(2 * correlation_s * dt_s)``); along it and in rotation it is loose (the
+    IMU factor decides those).
 
-    The square root, not ``dt_s`` itself: a vehicle's violations last (the body pitches for the seconds it brakes,
-    slips sideways through a bend), so successive chords are not independent. For ``dt_s`` well under the
-    correlation time, ``n = 2 * correlation_s / dt_s`` chords share one violation of displacement ``sigma * dt_s``
-    each, and stating them as independent needs each variance times ``n``; for ``dt_s`` well over it the
-    displacement is a random walk of variance ``2 * sigma**2 * correlation_s * dt_s``. Both give the formula, so
-    the constraint carries the same information per second at 1 Hz or 10 Hz epochs.
+    With ``correlation_s``, the square root, not ``dt_s`` itself: a vehicle's violations last (the body pitches
+    for the seconds it brakes, slips sideways through a bend), so successive chords are not independent. For
+    ``dt_s`` well under the correlation time, ``n = 2 * correlation_s / dt_s`` chords share one violation of
+    displacement ``sigma * dt_s`` each, and stating them as independent needs each variance times ``n``; for
+    ``dt_s`` well over it the displacement is a random walk of variance ``2 * sigma**2 * correlation_s * dt_s``.
+    Both give the formula, so the constraint carries the same information per second at 1 Hz or 10 Hz epochs.
 
     Args:
         key_prev, key: the two Pose3 keys (``T_world_body`` at k-1 and k).
@@ -88,7 +89,8 @@ def nonholonomic_chord(
     measured = gtsam.Pose3(R_rel, chord_m * H[:, 0])
     # the error's translation is R_rel^T (t - t_measured); there the chord's axes are H^T e_i
     axes = H.T
-    root_s = np.sqrt(2.0 * cfg.correlation_s * max(dt_s, 0.0))
+    dt_s = max(dt_s, 0.0)
+    root_s = dt_s if cfg.correlation_s is None else np.sqrt(2.0 * cfg.correlation_s * dt_s)
     sigma_lateral_m = max(cfg.lateral_sigma_mps * root_s, 1e-4)
     sigma_vertical_m = max(cfg.vertical_sigma_mps * root_s, 1e-4)
     info = np.eye(6) / LOOSE_SIGMA**2

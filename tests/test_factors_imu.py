@@ -149,14 +149,14 @@ def _arc_pose(heading_rad: float, radius_m: float, arc_rad: float, start=(3.0, -
 
 @pytest.mark.parametrize("heading_rad", [0.0, 1.1, -2.9])
 def test_nonholonomic_chord_is_free_along_an_arc_whatever_the_world_heading(heading_rad):
-    cfg = ConstraintConfig(lateral_sigma_mps=0.1, vertical_sigma_mps=0.2, correlation_s=0.5)
+    cfg = ConstraintConfig(lateral_sigma_mps=0.1, vertical_sigma_mps=0.2)
     k0, k1 = gtsam.symbol("x", 0), gtsam.symbol("x", 1)
     arc, radius, dt = 0.3, 25.0, 1.0
     T0 = make_T(rot_z(heading_rad), [3.0, -2.0, 1.0])
     T1 = _arc_pose(heading_rad, radius, arc)
     f = nonholonomic_chord(k0, k1, rot_z(arc), chord_m=5.0, dt_s=dt, cfg=cfg)  # a wrong chord: along is loose
     assert _chord_error(f, k0, k1, T0, T1) < 1e-3
-    # 0.1 m sideways (the later pose's left) and 0.2 m up: one sigma each (at 1 s and 0.5 s: velocity sigma x dt)
+    # 0.1 m sideways (the later pose's left) and 0.2 m up: one sigma each (sigma = velocity sigma x dt)
     off = T1.copy()
     left = rot_z(heading_rad + arc / 2)[:, 1]  # across the chord
     off[:3, 3] += 0.1 * left + np.array([0.0, 0.0, 0.2])
@@ -166,7 +166,18 @@ def test_nonholonomic_chord_is_free_along_an_arc_whatever_the_world_heading(head
     assert _chord_error(f, k0, k1, W @ T0, W @ off) == pytest.approx(_chord_error(f, k0, k1, T0, off), rel=1e-6)
 
 
-def test_nonholonomic_chord_sigma_scales_with_the_root_of_the_interval():
+def test_nonholonomic_chord_sigma_scales_with_the_interval_by_default():
+    cfg = ConstraintConfig(lateral_sigma_mps=0.1, vertical_sigma_mps=0.1)
+    k0, k1 = gtsam.symbol("x", 0), gtsam.symbol("x", 1)
+    T0 = np.eye(4)
+    T1 = make_T(np.eye(3), [10.0, 0.05, 0.0])  # 5 cm sideways over a straight 10 m
+    e_fast = _chord_error(nonholonomic_chord(k0, k1, np.eye(3), 10.0, 0.1, cfg), k0, k1, T0, T1)
+    e_slow = _chord_error(nonholonomic_chord(k0, k1, np.eye(3), 10.0, 1.0, cfg), k0, k1, T0, T1)
+    assert e_fast == pytest.approx((0.05 / 0.01) ** 2, rel=1e-2)
+    assert e_slow == pytest.approx((0.05 / 0.1) ** 2, rel=1e-2)
+
+
+def test_nonholonomic_chord_sigma_with_a_correlation_time_scales_with_the_root_of_the_interval():
     cfg = ConstraintConfig(lateral_sigma_mps=0.1, vertical_sigma_mps=0.1, correlation_s=0.5)
     k0, k1 = gtsam.symbol("x", 0), gtsam.symbol("x", 1)
     T0 = np.eye(4)
@@ -201,3 +212,5 @@ def test_nonholonomic_chord_information_per_second_does_not_depend_on_the_epoch_
 
     assert cost(1) == pytest.approx(0.2**2 / (0.1**2 * 2 * 0.5), rel=1e-3)
     assert cost(10) == pytest.approx(cost(1), rel=1e-3)
+    cfg = ConstraintConfig(lateral_sigma_mps=0.1, vertical_sigma_mps=0.1)  # the default: per epoch
+    assert cost(10) == pytest.approx(10 * cost(1), rel=1e-3)  # ten epochs a second count the drift ten times

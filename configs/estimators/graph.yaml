@@ -34,6 +34,6 @@ constraints:
   nonholonomic_form: chord          # chord (between consecutive poses, nothing frozen) | velocity (frozen heading)
   lateral_sigma_mps: 0.1            # body velocity sideways and vertically, m/s
   vertical_sigma_mps: 0.1
-  correlation_s: 2.0                # how long a violation lasts (braking, a bend): the chord's sigma is the
-                                    # velocity sigma times sqrt(2 correlation_s dt), the same information per second
-                                    # at any epoch rate (docs/estimators.md)
+  correlation_s: null               # null: the chord's sigma is the velocity sigma times dt; seconds: how long a
+                                    # violation lasts (braking, a bend), sigma x sqrt(2 correlation_s dt), the same
+                                    # information per second at any epoch rate (measured, not the default: README)
