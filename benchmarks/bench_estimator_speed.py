@@ -29,8 +29,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench_sim_registration import sim_drive  # noqa: E402
 
-from factors.runs import StartConfig, build_estimator, load_estimator_config, prepare_inputs  # noqa: E402
 from geoloc.config import load_config  # noqa: E402
+from geoloc.estimation.registry import build  # noqa: E402
+from geoloc.experiment import StartConfig, prepare_inputs  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 
 WINDOW = 100  # updates on each side of the step of interest
@@ -72,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"simulated {len(inputs.measurements)} measurements in {time.perf_counter() - t:.1f} s")
     result: dict = {"benchmark": "bench_estimator_speed", "steps": args.steps}
 
-    isam2 = build_estimator("isam2", load_estimator_config("isam2"))
+    isam2 = build("isam2")
     step_s, step_cpu_s = drive_estimator(isam2, inputs, args.steps, "isam2")
     series = {
         "update": np.asarray(isam2.update_times_s[1:]),
@@ -95,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     result["load_average_1_5_15"] = list(os.getloadavg())
 
     n_batch = min(args.batch_poses, len(inputs.measurements))
-    batch = build_estimator("batch", load_estimator_config("batch"))
+    batch = build("batch")
     t_collect = time.perf_counter()
     drive_estimator(batch, inputs, n_batch, "batch (collect)")
     t = time.perf_counter()
@@ -113,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         "lm_iterations_per_pass": list(r.iterations_per_pass),
     }
 
-    ekf = build_estimator("ekf", load_estimator_config("ekf"))
+    ekf = build("ekf")
     ekf_s, _ = drive_estimator(ekf, inputs, args.steps, "ekf")
     result["ekf"] = {"updates_per_s": float(len(ekf_s) / ekf_s.sum()), "step_p50_ms": float(np.median(ekf_s) * 1e3)}
 

@@ -52,13 +52,8 @@ from _gtsam_kitti_example import (  # noqa: E402
     run_gtsam_kitti_example,
 )
 
-from factors.runs import (  # noqa: E402
-    ESTIMATORS,
-    comparison_dict,
-    format_table,
-    load_run_configs,
-    run_configs,
-)
+from geoloc.estimation.registry import estimator_names  # noqa: E402
+from geoloc.experiment import comparison_dict, format_table, load_run_configs, run_configs  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.io.gtsam_kitti import gtsam_kitti_drive  # noqa: E402
 from geoloc.metrics import evaluate_trajectory  # noqa: E402
@@ -176,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     suffix = "" if args.every_n == EVERY_N else f"_every{args.every_n}"
     args.out = args.out or str(Path(__file__).parent / "results" / f"bench_kitti_gps{suffix}.json")
 
-    cfg = load_run_configs(ESTIMATORS, args.overrides, args.profile)
+    cfg = load_run_configs(estimator_names(), args.overrides, args.profile)
     # the drive as `geoloc convert gtsam-kitti --every-n 10` writes it (GTSAM's GPS sigma; the profile sets 0.1 m)
     drive = gtsam_kitti_drive(every_n=args.every_n)
     inputs, runs = run_configs(drive, cfg, progress=True)

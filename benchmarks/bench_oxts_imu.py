@@ -24,9 +24,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from factors.closed_loop import run_closed_loop  # noqa: E402
-from factors.runs import ESTIMATORS, load_run_configs  # noqa: E402
 from geoloc.aerial import TileSource  # noqa: E402
+from geoloc.estimation.registry import estimator_names  # noqa: E402
+from geoloc.experiment import load_run_configs  # noqa: E402
+from geoloc.experiment.closed_loop import run_closed_loop  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.io.drive import open_drive  # noqa: E402
 from geoloc.model.registration import load_model  # noqa: E402
@@ -49,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     if any(seed < 6000 for seed, _ in towns):
         raise SystemExit("--drives: seeds below 6000 are used by training, validation and other benchmarks")
     model, _ = load_model()
-    cfg = load_run_configs(ESTIMATORS)
+    cfg = load_run_configs(estimator_names())
     per_drive = {}
     for seed, style in towns:
         name = f"{style}_{seed}"
@@ -63,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
             drive = open_drive(root, imu_source=source)
             rate_hz = 1.0 / float(np.median(np.diff(drive.imu.t_s)))
             t0 = time.perf_counter()
-            res = run_closed_loop(drive, model, TileSource(root / "aerial"), cfg, cfg.tracking, second_pass=False)
+            res = run_closed_loop(drive, model, TileSource(root / "aerial"), cfg, second_pass=False)
             rows = {r.label: {"ape_mean_m": float(r.metrics.ape_mean_m), "yaw_mean_deg": float(r.metrics.yaw_mean_deg),
                               "tracked": bool(r.metrics.tracked)} for r in res.runs}  # fmt: skip
             loops = {n: loop.counts() for n, loop in res.loops.items()}

@@ -99,7 +99,7 @@ def _one_ulp(a: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 def _drive_figures(seed: int, ulp: bool) -> tuple[dict, dict]:
     """Fingerprints and figures of one seed's robustness drives (as tests/test_robustness.py makes them)."""
-    from factors.runs import load_run_configs, run_configs
+    from geoloc.experiment import load_run_configs, run_configs
     from geoloc.sim.faults import with_outliers
     from geoloc.sim.imu import ImuNoiseConfig, simulate_imu
     from geoloc.sim.measurements import simulate_pose_measurements
@@ -148,7 +148,7 @@ def _drive_figures(seed: int, ulp: bool) -> tuple[dict, dict]:
 
 
 def _kitti_figures() -> dict:
-    from factors.runs import load_run_configs, run_configs
+    from geoloc.experiment import load_run_configs, run_configs
     from geoloc.io.gtsam_kitti import gtsam_kitti_drive
     from geoloc.metrics import evaluate_trajectory
 

@@ -40,9 +40,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from factors.runs import load_run_configs, run_configs  # noqa: E402
 from geoloc.estimation.gating import chi2_quantile  # noqa: E402
 from geoloc.estimation.interface import Trajectory  # noqa: E402
+from geoloc.experiment import load_run_configs, run_configs  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.sim.faults import FaultInterval, with_bursts, with_outage, with_outliers  # noqa: E402
 from geoloc.sim.imu import ImuNoiseConfig, simulate_imu  # noqa: E402

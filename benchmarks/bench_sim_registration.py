@@ -24,7 +24,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from factors.runs import (  # noqa: E402
+from geoloc.config import load_config  # noqa: E402
+from geoloc.experiment import (  # noqa: E402
     StartConfig,
     comparison_dict,
     format_table,
@@ -32,7 +33,6 @@ from factors.runs import (  # noqa: E402
     prepare_inputs,
     run_named,
 )
-from geoloc.config import load_config  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.sim.imu import ImuNoiseConfig, simulate_imu  # noqa: E402
 from geoloc.sim.measurements import simulate_pose_measurements  # noqa: E402

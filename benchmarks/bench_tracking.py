@@ -29,10 +29,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from factors.closed_loop import CLOSED_LOOP_ROWS, run_closed_loop  # noqa: E402
-from factors.runs import ESTIMATORS, load_run_configs  # noqa: E402
 from geoloc.aerial import TileSource  # noqa: E402
 from geoloc.calibration import calibration_quality  # noqa: E402
+from geoloc.estimation.registry import estimator_names  # noqa: E402
+from geoloc.experiment import load_run_configs  # noqa: E402
+from geoloc.experiment.closed_loop import closed_loop_rows, run_closed_loop  # noqa: E402
 from geoloc.geometry import wrap_angle_rad  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.io.drive import open_drive  # noqa: E402
@@ -41,6 +42,7 @@ from geoloc.sim.drive import load_simulation_config, simulate_drive  # noqa: E40
 
 STYLES = ("urban", "suburban", "rural")
 DRIVES = ",".join(f"{6201 + i}:{STYLES[i % 3]}" for i in range(12)) + ",6103:rural"
+ROWS = closed_loop_rows()
 GOAL_ROWS = ("ekf", "isam2_online", "isam2_smoothed", "batch")
 KEYS = ("ape_mean_m", "ape_rmse_m", "ape_max_m", "yaw_mean_deg", "tracked")
 
@@ -87,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     if any(seed < 6000 for seed, _ in towns):
         raise SystemExit("--drives: seeds below 6000 are used by training, validation and other benchmarks")
     model, info = load_model(args.model)
-    cfg = load_run_configs(ESTIMATORS, args.overrides)
+    cfg = load_run_configs(estimator_names(), args.overrides)
     per_drive, errors = {}, {}
     for seed, style in towns:
         name = f"{style}_{seed}"
@@ -99,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
             simulate_drive(root, sim, progress=args.progress)
         t_sim = time.perf_counter() - t0
         drive = open_drive(root)
-        res = run_closed_loop(drive, model, TileSource(root / "aerial"), cfg, cfg.tracking, progress=args.progress)
+        res = run_closed_loop(drive, model, TileSource(root / "aerial"), cfg, progress=args.progress)
         rows = {}
         for r in res.runs:
             rows[r.label] = {k: (bool(v) if k == "tracked" else float(v)) for k, v in r.metrics.to_dict().items()
@@ -127,32 +129,32 @@ def main(argv: list[str] | None = None) -> int:
               + f" m; losses {sum(c['losses'] for c in loops.values())}", flush=True)  # fmt: skip
 
     mean = {row: {k: float(np.mean([d["rows"][row][k] for d in per_drive.values()])) for k in KEYS[:4]}
-            for row in CLOSED_LOOP_ROWS}  # fmt: skip
+            for row in ROWS}  # fmt: skip
     styles = [st for st in STYLES if any(d["style"] == st for d in per_drive.values())]
     by_style, coverage = {}, {}
     for st in styles:
         ds = [d for d in per_drive.values() if d["style"] == st]
-        by_style[st] = {row: float(np.mean([d["rows"][row]["ape_mean_m"] for d in ds])) for row in CLOSED_LOOP_ROWS}
+        by_style[st] = {row: float(np.mean([d["rows"][row]["ape_mean_m"] for d in ds])) for row in ROWS}
         coverage[st] = calibration_quality(*(np.concatenate([errors[n][j] for n, d in per_drive.items()
                                                              if d["style"] == st]) for j in range(4)))  # fmt: skip
-    for row in CLOSED_LOOP_ROWS:
+    for row in ROWS:
         mean[row]["tracked_drives"] = sum(d["rows"][row]["tracked"] for d in per_drive.values())
         mean[row]["recovered_drives"] = sum(d["rows"][row]["recovered"] for d in per_drive.values())
     print(f"\n{len(per_drive)} held-out drives of {args.duration_s:.0f} s, registration every "
           f"{cfg.tracking.register_every_n} rendered frame (1 Hz)")  # fmt: skip
-    print(f"{'drive':16s} " + " ".join(f"{r:>15s}" for r in CLOSED_LOOP_ROWS)
+    print(f"{'drive':16s} " + " ".join(f"{r:>15s}" for r in ROWS)
           + "   (mean APE m; * = lost, r = lost and recovered)")  # fmt: skip
     for name, d in per_drive.items():
         marks = {r: " " if d["rows"][r]["tracked"] else "r" if d["rows"][r]["recovered"] else "*"
-                 for r in CLOSED_LOOP_ROWS}  # fmt: skip
-        cells = [f"{d['rows'][r]['ape_mean_m']:14.2f}{marks[r]}" for r in CLOSED_LOOP_ROWS]
+                 for r in ROWS}  # fmt: skip
+        cells = [f"{d['rows'][r]['ape_mean_m']:14.2f}{marks[r]}" for r in ROWS]
         print(f"{name:16s} " + " ".join(cells))
-    print(f"{'mean':16s} " + " ".join(f"{mean[r]['ape_mean_m']:14.2f} " for r in CLOSED_LOOP_ROWS))
-    print(f"{'RMSE (mean)':16s} " + " ".join(f"{mean[r]['ape_rmse_m']:14.2f} " for r in CLOSED_LOOP_ROWS))
-    print(f"{'max (mean)':16s} " + " ".join(f"{mean[r]['ape_max_m']:14.2f} " for r in CLOSED_LOOP_ROWS))
-    print(f"{'yaw deg (mean)':16s} " + " ".join(f"{mean[r]['yaw_mean_deg']:14.2f} " for r in CLOSED_LOOP_ROWS))
+    print(f"{'mean':16s} " + " ".join(f"{mean[r]['ape_mean_m']:14.2f} " for r in ROWS))
+    print(f"{'RMSE (mean)':16s} " + " ".join(f"{mean[r]['ape_rmse_m']:14.2f} " for r in ROWS))
+    print(f"{'max (mean)':16s} " + " ".join(f"{mean[r]['ape_max_m']:14.2f} " for r in ROWS))
+    print(f"{'yaw deg (mean)':16s} " + " ".join(f"{mean[r]['yaw_mean_deg']:14.2f} " for r in ROWS))
     for st in styles:
-        print(f"{'mean ' + st:16s} " + " ".join(f"{by_style[st][r]:14.2f} " for r in CLOSED_LOOP_ROWS))
+        print(f"{'mean ' + st:16s} " + " ".join(f"{by_style[st][r]:14.2f} " for r in ROWS))
     for st in styles:
         c = coverage[st]
         if c.get("frames"):

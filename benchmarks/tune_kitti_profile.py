@@ -27,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from factors.runs import load_profile, load_run_configs, run_configs  # noqa: E402
+from geoloc.experiment import load_profile, load_run_configs, run_configs  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.io.gtsam_kitti import gtsam_kitti_drive  # noqa: E402
 from geoloc.types import Drive  # noqa: E402

@@ -3,6 +3,7 @@
 register_every_n: 1
 prior_floor_sigma_m: 1.0        # added to the prediction's sigmas (as variances) for the calibration's prior:
 prior_floor_sigma_deg: 1.0      # consecutive registrations share errors no estimator models (0: the paper)
+source_loop: isam2              # whose loop registers for batch smoothing alone (geoloc smooth), and wins ties
 shared_frames_once: true        # an accumulated registration's R times its frames (no effect on single frames)
 lost:
   max_position_sigma_m: 4.0     # lost when the prediction's position sigma exceeds this (3 sigma = the search)

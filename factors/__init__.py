@@ -1,3 +1,4 @@
-"""GTSAM factors, graphs and smoothers for geoloc (imports geoloc's types and estimator interface only), and
-(:mod:`factors.runs`) building any estimator by name, running and evaluating it on a drive (with geoloc's configs,
-metrics and writers)."""
+"""GTSAM factors, graphs and smoothers for geoloc: noise models, IMU preintegration, the registration factor,
+weak constraints, graph building, online iSAM2 and batch smoothing. It imports only geoloc's types, geometry and
+estimation interface (the interface, its registry and gating; tests/test_layering.py checks), and registers its
+estimators in that registry through the ``geoloc.estimators`` entry point (:mod:`factors.specs`)."""

@@ -23,9 +23,9 @@ import numpy as np
 from factors.config import BatchEstimatorConfig
 from factors.graph import GraphBuilder, NavEstimate, X, insert_state, state_from_values
 from factors.imu import ImuBuffer
-from geoloc.estimation.ekf import EkfConfig, EkfEstimator
 from geoloc.estimation.gating import mahalanobis2
 from geoloc.estimation.interface import Estimator, InitialState, PendingMotion, StateEstimate, Trajectory
+from geoloc.estimation.registry import get_spec
 from geoloc.geometry import with_xy_yaw
 from geoloc.types import ImuSamples, PoseMeasurement, RelativeMotion
 
@@ -75,6 +75,8 @@ class BatchSmoother(Estimator):
     Args:
         cfg: graph and optimiser config.
         T_body_imu: the IMU's pose in the body frame, shape (4, 4), or None for identity.
+        initializer: makes the causal estimator run alongside for the start values (``batch.initialization:
+            gated_ekf``); default: the registry's ``ekf`` with its default config.
     """
 
     name = "batch"
@@ -84,11 +86,11 @@ class BatchSmoother(Estimator):
         self,
         cfg: BatchEstimatorConfig | None = None,
         T_body_imu: np.ndarray | None = None,
-        initializer_cfg: EkfConfig | None = None,
+        initializer: Callable[[], Estimator] | None = None,
     ):
         self.cfg = cfg or BatchEstimatorConfig()
         self.T_body_imu = T_body_imu
-        self.initializer_cfg = initializer_cfg
+        self.initializer = initializer or (lambda: get_spec("ekf").build(get_spec("ekf").schema(), T_body_imu, {}))
         self.result: BatchResult | None = None
         self.downweighted_t_s: list[float] = []  # measurements the robust kernel down-weights at the solution
         if self.cfg.batch.optimizer not in OPTIMIZERS:
@@ -99,6 +101,20 @@ class BatchSmoother(Estimator):
             )
 
     # ------------------------------------------------------------------ interface
+
+    def statistics(self) -> dict:
+        r = self.result
+        if r is None:
+            return {}
+        return {
+            "lm_iterations": r.iterations,
+            "lm_iterations_per_pass": list(r.iterations_per_pass),
+            "build_s": r.build_s,
+            "optimize_s": r.optimize_s,
+            "covariance_s": r.covariance_s,
+            "downweighted": len(self.downweighted_t_s),
+            "downweighted_t_s": list(self.downweighted_t_s),
+        }
 
     def initialize(self, t0_s: float, initial: InitialState) -> None:
         self._builder = GraphBuilder(self.cfg.graph, self.T_body_imu)
@@ -112,9 +128,9 @@ class BatchSmoother(Estimator):
         self._causal: list[StateEstimate] = [state.to_state(None, initial.cov_xy_yaw)]
         self._pending = PendingMotion()  # anchor: the epoch index a relative motion may start at
         self._motions: list[tuple[int, int, RelativeMotion]] = []  # (from epoch, to epoch, motion)
-        self._ekf: EkfEstimator | None = None
+        self._ekf: Estimator | None = None
         if self.cfg.batch.initialization == "gated_ekf":
-            self._ekf = EkfEstimator(self.initializer_cfg, self.T_body_imu)
+            self._ekf = self.initializer()
             self._ekf.initialize(t0_s, initial)
         self.result = None
 

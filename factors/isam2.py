@@ -61,6 +61,18 @@ class Isam2Estimator(Estimator):
 
     # ------------------------------------------------------------------ interface
 
+    def statistics(self) -> dict:
+        ut = np.asarray(self.update_times_s[1:])  # the first update holds the prior
+        return {
+            "update_ms_median": float(np.median(ut) * 1e3) if len(ut) else None,
+            "update_ms_p95": float(np.percentile(ut, 95) * 1e3) if len(ut) else None,
+            "fallbacks": [{"t_s": t, "reason": r} for t, r in self.fallbacks],
+            "rejected": len(self.rejected_t_s),
+            "resets": len(self.resets_t_s),
+            "rejected_t_s": list(self.rejected_t_s),
+            "resets_t_s": list(self.resets_t_s),
+        }
+
     def initialize(self, t0_s: float, initial: InitialState) -> None:
         self._builder = GraphBuilder(self.cfg.graph, self.T_body_imu)
         self._gate_d2 = {d: chi2_quantile(self.cfg.isam2.gate_probability, d) for d in (2, 3)}

@@ -118,6 +118,9 @@ class TrackingConfig:
         lost: losing and recovering track.
         odometry: lidar odometry between consecutive registered frames, for estimators that take relative
             motions (:attr:`~geoloc.estimation.interface.Estimator.measures_motion`).
+        source_loop: the causal estimator whose closed loop registers the frames for a smoother that cannot run
+            a loop itself (batch) when the run has no causal estimator of its own (``geoloc smooth``), and the
+            loop preferred on a tie (geoloc.experiment.closed_loop).
     """
 
     RANGES: ClassVar[dict[str, str]] = {
@@ -135,6 +138,7 @@ class TrackingConfig:
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     lost: LostConfig = field(default_factory=LostConfig)
     odometry: LidarOdometryConfig = field(default_factory=LidarOdometryConfig)
+    source_loop: str = "isam2"
 
     def prior_floor_cov(self) -> np.ndarray:
         """The floor as an (x_m, y_m, yaw_rad) covariance, shape (3, 3)."""

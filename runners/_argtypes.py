@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["finite_float", "help_and_fail", "positive_float", "positive_int"]
+__all__ = ["IntermixedParser", "finite_float", "help_and_fail", "positive_float", "positive_int"]
 
 
 def finite_float(text: str) -> float:
@@ -37,3 +37,19 @@ def help_and_fail(parser: argparse.ArgumentParser) -> int:
     """Prints the parser's help; returns the exit status 2 (a command given without its sub-action)."""
     parser.print_help()
     return 2
+
+
+class IntermixedParser(argparse.ArgumentParser):
+    """Parses options and positionals in any order (``DRIVE --out OUT key=value``): argparse otherwise binds
+    the optional positional list to the first positional chunk and rejects overrides given after an option."""
+
+    _busy = False
+
+    def parse_known_args(self, args=None, namespace=None):
+        if self._busy:  # parse_known_intermixed_args calls back into parse_known_args
+            return super().parse_known_args(args, namespace)
+        self._busy = True
+        try:
+            return self.parse_known_intermixed_args(args, namespace)
+        finally:
+            self._busy = False

@@ -3,7 +3,8 @@ iSAM2, batch); prints the table, writes OUT/comparison.json, OUT/<estimator>.tum
 
 from __future__ import annotations
 
-from factors.runs import ESTIMATORS, load_run_configs
+from geoloc.estimation.registry import estimator_names, get_spec
+from geoloc.experiment.configs import load_run_configs
 from runners._estimators import add_common_arguments, overrides_of, run_command
 
 
@@ -18,29 +19,27 @@ def register(subparsers) -> None:
         "geoloc compare runs/kitti --out runs/kitti/compare --profile gtsam_kitti",
     )
     add_common_arguments(p)
+    names = estimator_names()
     p.add_argument(
         "--config",
         action="append",
         default=[],
         metavar="NAME=FILE",
-        help=f"config file of one estimator ({', '.join(ESTIMATORS)}); repeatable",
+        help=f"config file of one estimator ({', '.join(names)}); repeatable",
     )
-    p.add_argument(
-        "--estimators", default=",".join(ESTIMATORS), help=f"comma-separated subset (default {','.join(ESTIMATORS)})"
-    )
+    p.add_argument("--estimators", default=",".join(names), help=f"comma-separated subset (default {','.join(names)})")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     names = [n.strip() for n in args.estimators.split(",") if n.strip()]
     for n in names:
-        if n not in ESTIMATORS:
-            raise ValueError(f"--estimators: unknown estimator {n!r}; expected some of {ESTIMATORS}")
+        get_spec(n)  # an unknown name: an error listing the registered ones
     files: dict[str, str] = {}
     for item in args.config:
         name, sep, path = item.partition("=")
-        if not sep or name not in ESTIMATORS:
-            raise ValueError(f"--config {item!r}: expected NAME=FILE with NAME one of {ESTIMATORS}")
+        if not sep or name not in estimator_names():
+            raise ValueError(f"--config {item!r}: expected NAME=FILE with NAME one of {estimator_names()}")
         files[name] = path
     cfg = load_run_configs(names, overrides_of(args), args.profile, files)
     return run_command(args, cfg, "compare", "comparison.json")

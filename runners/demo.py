@@ -1,11 +1,11 @@
 """``geoloc demo [--out DIR]``: the main job on the built-in default: a town no model has seen, two minutes of
-driving, tracked from cameras, lidar and IMU by every estimator with the shipped model (factors.demo)."""
+driving, tracked from cameras, lidar and IMU by every estimator with the shipped model (geoloc.experiment.demo)."""
 
 from __future__ import annotations
 
 
 def register(subparsers) -> None:
-    from factors.demo import DEMO_SEED
+    from geoloc.experiment.demo import DEMO_SEED
 
     p = subparsers.add_parser(
         "demo",
@@ -23,7 +23,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from factors.demo import run_demo
+    from geoloc.experiment.demo import run_demo
 
     result = run_demo(args.out, args.seed, args.style, args.duration_s, progress=not args.no_progress)
     files = (

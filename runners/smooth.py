@@ -3,7 +3,7 @@ OUT/metrics.json and pictures."""
 
 from __future__ import annotations
 
-from factors.runs import load_run_configs
+from geoloc.experiment.configs import load_run_configs
 from runners._estimators import add_common_arguments, overrides_of, run_command
 
 

@@ -3,10 +3,9 @@ also the fixed-lag smoothed trajectory). Writes OUT/<row>.tum, OUT/metrics.json 
 
 from __future__ import annotations
 
-from factors.runs import load_run_configs
+from geoloc.estimation.registry import estimator_names, get_spec
+from geoloc.experiment.configs import load_run_configs
 from runners._estimators import add_common_arguments, overrides_of, run_command
-
-ONLINE = ("ekf", "isam2", "imu_only")
 
 
 def register(subparsers) -> None:
@@ -17,7 +16,8 @@ def register(subparsers) -> None:
         "ground truth. Overrides: KEY=VALUE of the estimator's config (configs/estimators/<name>.yaml).",
     )
     add_common_arguments(p)
-    p.add_argument("--estimator", choices=ONLINE, default="isam2", help="estimator (default isam2)")
+    online = [n for n in estimator_names() if get_spec(n).causal]  # the estimators with a causal estimate
+    p.add_argument("--estimator", choices=online, default="isam2", help="estimator (default isam2)")
     p.add_argument("--config", default=None, metavar="FILE", help="estimator config (default: configs/estimators)")
     p.set_defaults(func=run)
 

@@ -9,10 +9,10 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from factors.runs import (
-    ESTIMATORS,
-    ROWS,
+from geoloc.estimation.registry import build, estimator_names
+from geoloc.experiment import (
     MeasurementConfig,
+    estimator_rows,
     load_profile,
     load_run_configs,
     prepare_inputs,
@@ -54,15 +54,15 @@ def test_compare_writes_every_row(drive_dir, tmp_path, capsys):
     assert main(["compare", str(drive_dir), *FAST, "--out", str(out), "--no-progress"]) == 0
     printed = capsys.readouterr().out
     result = json.loads((out / "comparison.json").read_text())
-    assert set(result["estimators"]) == set(ROWS)
-    for row in ROWS:
+    assert set(result["estimators"]) == set(estimator_rows())
+    for row in estimator_rows():
         assert row in printed
         r = result["estimators"][row]
         for key in ("ape_mean_m", "ape_rmse_m", "ape_median_m", "ape_max_m", "yaw_mean_deg", "tracked", "runtime_s"):
             assert key in r, (row, key)
         tum = read_tum(out / f"{row}.tum")
         assert len(tum) == r["n_states"]
-    ape = {row: result["estimators"][row]["ape_mean_m"] for row in ROWS}
+    ape = {row: result["estimators"][row]["ape_mean_m"] for row in estimator_rows()}
     assert ape["imu_only"] > ape["ekf"] and ape["batch"] < 1.0
     assert (out / "comparison.png").is_file() and (out / "errors.png").is_file()
     # metrics at the ground-truth epochs after the start (every 0.5 s), states at those and every measurement
@@ -129,8 +129,42 @@ def test_route_overrides():
         "tracking": [],
         "isam2": ["isam2.lag_s=3"],
         "ekf": [],
+        "graph": [],  # iSAM2's shared section: the factor graph
     }
     assert route_overrides(["isam2.lag_s=3"], ["isam2"], default="isam2")["isam2"] == ["isam2.lag_s=3"]
+    assert route_overrides(["graph.imu.gravity_mps2=9.8"], ["isam2", "batch"])["graph"] == ["imu.gravity_mps2=9.8"]
+
+
+def test_the_shared_graph_section_reaches_every_estimator_that_reads_it(tmp_path):
+    """``graph.KEY`` on the command line and a profile's ``graph:`` section set iSAM2's and batch's graph at once;
+    an estimator's own section comes after it."""
+    cfg = load_run_configs(["ekf", "isam2", "batch"], ["graph.constraints.lateral_sigma_mps=0.3"])
+    assert cfg.estimators["isam2"].graph.constraints.lateral_sigma_mps == 0.3
+    assert cfg.estimators["batch"].graph.constraints.lateral_sigma_mps == 0.3
+    profile = tmp_path / "p.yaml"
+    profile.write_text(
+        "graph:\n  constraints:\n    z_sigma_m: 2.0\nbatch:\n  graph:\n    constraints:\n      z_sigma_m: 3.0\n"
+    )
+    cfg = load_run_configs(["isam2", "batch"], ["batch.graph.imu.gravity_mps2=9.8"], str(profile))
+    assert cfg.estimators["isam2"].graph.constraints.z_sigma_m == 2.0
+    assert cfg.estimators["batch"].graph.constraints.z_sigma_m == 3.0  # its own section wins
+    assert cfg.estimators["batch"].graph.imu.gravity_mps2 == 9.8
+    assert cfg.estimators["isam2"].graph.imu.gravity_mps2 == 9.81
+    default = load_run_configs(["isam2"])
+    assert default.estimators["isam2"].graph.constraints.z_sigma_m == 5.0
+
+
+def test_supporting_estimators_read_the_run_s_profile_and_overrides():
+    """Batch's initialising EKF and, for batch alone in the closed loop, the loop's iSAM2 are configured by the
+    run (profile and command line), not by their shipped files."""
+    cfg = load_run_configs(["batch"], ["ekf.gate_probability=0.99", "isam2.isam2.lag_s=7"])
+    assert set(cfg.estimators) == {"batch"}
+    assert cfg.config_of("ekf").gate_probability == 0.99
+    assert cfg.config_of("isam2").isam2.lag_s == 7.0
+    est = build("batch", cfg.config_of("batch"), None, cfg.build_configs())
+    assert est.initializer().cfg.gate_probability == 0.99
+    alone = load_run_configs(["ekf"])
+    assert alone.support == {}
 
 
 def test_profile_is_applied_and_overrides_come_last(drive_dir, tmp_path):
@@ -238,8 +272,8 @@ def test_every_estimator_gives_trajectories_with_xy_yaw_covariance():
     # one interface: every row has T_world_body and a finite, positive definite x, y, yaw covariance per epoch;
     # online, predict() after the last epoch returns a state with one too
     inputs = prepare_inputs(_sim_drive())
-    cfg = load_run_configs(ESTIMATORS, ["isam2.isam2.lag_s=2"])
-    for name in ESTIMATORS:
+    cfg = load_run_configs(estimator_names(), ["isam2.isam2.lag_s=2"])
+    for name in estimator_names():
         for run in run_named(name, inputs, cfg.estimators[name]):
             traj = run.trajectory
             assert traj.T_world_body.shape == (len(traj), 4, 4) and traj.cov_xy_yaw.shape == (len(traj), 3, 3)

@@ -24,12 +24,13 @@ from factors.config import (
     MeasurementFactorConfig,
     MotionFactorConfig,
 )
-from factors.runs import ESTIMATORS, MeasurementConfig, StartConfig, load_estimator_config, load_run_configs
 from geoloc.aerial.fetch import FetchConfig
 from geoloc.calibration import CalibrationConfig
 from geoloc.config import ConfigError, check_ranges, config_dir, load_config
 from geoloc.estimation.ekf import EkfConfig
+from geoloc.estimation.registry import estimator_names
 from geoloc.estimation.validate import ValidationConfig
+from geoloc.experiment import MeasurementConfig, StartConfig, load_estimator_config, load_run_configs
 from geoloc.io.dataset_config import DatasetConfig, load_dataset_config
 from geoloc.metrics import MetricsConfig
 from geoloc.model.config import ModelConfig
@@ -344,7 +345,7 @@ LOADERS = {
     "estimators/isam2.yaml": lambda rel: load_estimator_config("isam2", rel),
     "estimators/batch.yaml": lambda rel: load_estimator_config("batch", rel),
     "estimators/graph.yaml": lambda rel: load_config(GraphConfig, rel),
-    "profiles/gtsam_kitti.yaml": lambda rel: load_run_configs(ESTIMATORS, profile=str(config_dir() / rel)),
+    "profiles/gtsam_kitti.yaml": lambda rel: load_run_configs(estimator_names(), profile=str(config_dir() / rel)),
     "sim/default.yaml": lambda rel: load_simulation_config(rel),
     "sim/imu_noise.yaml": lambda rel: load_config(ImuNoiseConfig, rel),
     **{f"sim/town_{s}.yaml": (lambda rel, s=s: load_town_config(s)) for s in STYLES},
@@ -371,7 +372,7 @@ def test_shipped_yaml_loads(rel):
 def test_shipped_estimator_yaml_equals_the_code_defaults(name):
     """One source: configs/estimators/*.yaml hold exactly the schema defaults (unit tests that build configs from
     code run what `geoloc compare` runs)."""
-    from factors.runs import _schema, load_estimator_config
+    from geoloc.estimation.registry import get_spec, load_estimator_config
 
     def differences(a, b, prefix=""):
         if dataclasses.is_dataclass(a):
@@ -380,7 +381,7 @@ def test_shipped_estimator_yaml_equals_the_code_defaults(name):
         elif a != b:
             yield f"{prefix[:-1]}: yaml {a!r}, code {b!r}"
 
-    assert list(differences(load_estimator_config(name), _schema(name)())) == []
+    assert list(differences(load_estimator_config(name), get_spec(name).schema())) == []
 
 
 # ---------------------------------------------------------------- one source per value

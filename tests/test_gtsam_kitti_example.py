@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from factors.runs import prepare_inputs  # noqa: E402
+from geoloc.experiment import prepare_inputs  # noqa: E402
 from geoloc.io.gtsam_kitti import gtsam_kitti_drive  # noqa: E402
 from geoloc.metrics import evaluate_trajectory  # noqa: E402
 

@@ -14,7 +14,7 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from factors.runs import load_run_configs, prepare_inputs, run_configs
+from geoloc.experiment import load_run_configs, prepare_inputs, run_configs
 from geoloc.io.gtsam_kitti import gtsam_kitti_drive
 from geoloc.metrics import evaluate_trajectory
 from geoloc.sim.imu import ImuNoiseConfig, simulate_imu

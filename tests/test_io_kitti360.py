@@ -593,7 +593,7 @@ def test_reader_warnings_go_through_the_log(tmp_path, caplog):
     with caplog.at_level(logging.WARNING):
         main(["track", str(root), "--estimator", "ekf", "--out", str(tmp_path / "o")])
     hits = [r for r in caplog.records if "frame" in r.getMessage() and "lidar" in r.getMessage().lower()]
-    assert hits and all(r.name == "geoloc" for r in hits)
+    assert hits and all(r.name.split(".")[0] == "geoloc" for r in hits)  # geoloc's loggers, not warnings.warn
     assert not any("warnings.warn" in r.getMessage() or "UserWarning" in r.getMessage() for r in caplog.records)
 
 

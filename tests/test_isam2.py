@@ -178,7 +178,7 @@ def test_isam2_on_real_kitti_gps_logs():
     gt = drive.ground_truth
     i0 = int(np.searchsorted(gt.t_s, drive.imu.t_s[0]))  # first GPS epoch inside the IMU log
     n = 120
-    from factors.runs import load_run_configs
+    from geoloc.experiment import load_run_configs
 
     cfg = load_run_configs(("isam2",), [], "gtsam_kitti").estimators["isam2"]  # the shipped profile
     initial = InitialState(gt.T_world_body[i0], np.diag([0.07, 0.07, np.deg2rad(5.0) ** 2]), None, 10.0)

@@ -9,7 +9,7 @@ from functools import cache, lru_cache
 import numpy as np
 import pytest
 
-from factors.runs import load_estimator_config, load_run_configs, run_configs
+from geoloc.experiment import load_estimator_config, load_run_configs, run_configs
 from geoloc.metrics import evaluate_trajectory
 from geoloc.sim.faults import with_bursts, with_outage, with_outliers
 from geoloc.sim.imu import ImuNoiseConfig, simulate_imu

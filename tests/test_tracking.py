@@ -121,24 +121,28 @@ def test_faults_are_recorded_and_tracking_goes_on(sim_root, model, tmp_path):
 
 @pytest.mark.slow
 def test_closed_loop_every_estimator(sim_root, model, tmp_path):
-    """factors.closed_loop on the drive: IMU-only, the EKF and iSAM2 loops, batch on the steadier loop's
+    """geoloc.experiment.closed_loop on the drive: IMU-only, the EKF and iSAM2 loops, batch on the steadier loop's
     registrations and the second pass; every registered estimator within a metre, and the registrations written and
     read back."""
-    from factors.closed_loop import CLOSED_LOOP_ROWS, run_closed_loop, write_motions, write_registrations
-    from factors.runs import ESTIMATORS, load_run_configs
+    from geoloc.estimation.registry import estimator_names
+    from geoloc.experiment import load_run_configs
+    from geoloc.experiment.closed_loop import closed_loop_rows, run_closed_loop, write_motions, write_registrations
     from geoloc.io.generic_csv import read_measurements_csv
     from geoloc.io.odometry_csv import read_motions_csv
 
     drive = open_drive(sim_root)
-    res = run_closed_loop(drive, model, TileSource(sim_root / "aerial"), load_run_configs(ESTIMATORS),
-                          load_tracking_config())  # fmt: skip
+    res = run_closed_loop(drive, model, TileSource(sim_root / "aerial"), load_run_configs(estimator_names()))
     rows = {r.label: r for r in res.runs}
-    assert tuple(rows) == CLOSED_LOOP_ROWS
-    for label in CLOSED_LOOP_ROWS[1:]:
+    assert (
+        tuple(rows)
+        == closed_loop_rows()
+        == ("imu_only", "ekf", "isam2_online", "isam2_smoothed", "batch", "batch_2nd_pass")
+    )
+    for label in closed_loop_rows()[1:]:
         assert rows[label].metrics.ape_mean_m < 1.0, (label, rows[label].metrics.ape_mean_m)
     assert rows["ekf"].extra["registration"]["accepted"] >= 8
     assert rows["batch"].extra["registrations_from"] in ("ekf", "isam2")
-    assert rows["batch_2nd_pass"].extra["registration"]["registrations"] == len(res.second_pass) >= 10
+    assert rows["batch_2nd_pass"].extra["registration"]["registrations"] == len(res.second_pass["batch_2nd_pass"]) >= 10
     write_registrations(tmp_path, "isam2", res.loops["isam2"].records)
     back = read_measurements_csv(tmp_path / "measurements_isam2.csv")
     assert len(back) == len(res.loops["isam2"].measurements)
@@ -168,7 +172,7 @@ def test_closed_loop_every_estimator(sim_root, model, tmp_path):
 
 
 def test_batch_smooths_the_registrations_of_the_loop_that_held():
-    from factors.closed_loop import _steadiest_loop
+    from geoloc.experiment.closed_loop import _steadiest_loop
 
     class Loop:
         def __init__(self, losses, accepted):
@@ -177,10 +181,11 @@ def test_batch_smooths_the_registrations_of_the_loop_that_held():
         def counts(self):
             return self._c
 
-    assert _steadiest_loop({"ekf": Loop(0, 170), "isam2": Loop(2, 178)}) == "ekf"
-    assert _steadiest_loop({"ekf": Loop(1, 170), "isam2": Loop(1, 160)}) == "ekf"
-    assert _steadiest_loop({"ekf": Loop(0, 170), "isam2": Loop(0, 170)}) == "isam2"
-    assert _steadiest_loop({"ekf": Loop(3, 10)}) == "ekf"
+    assert _steadiest_loop({"ekf": Loop(0, 170), "isam2": Loop(2, 178)}, "isam2") == "ekf"
+    assert _steadiest_loop({"ekf": Loop(1, 170), "isam2": Loop(1, 160)}, "isam2") == "ekf"
+    assert _steadiest_loop({"ekf": Loop(0, 170), "isam2": Loop(0, 170)}, "isam2") == "isam2"
+    assert _steadiest_loop({"ekf": Loop(0, 170), "isam2": Loop(0, 170)}, "ekf") == "ekf"
+    assert _steadiest_loop({"ekf": Loop(3, 10)}, "isam2") == "ekf"
 
 
 class _StubRegistrar:

@@ -26,10 +26,11 @@ import numpy as np
 
 from geoloc.estimation.gating import chi2_quantile, innovation
 from geoloc.estimation.interface import Estimator, InitialState, PendingMotion, StateEstimate, Trajectory
+from geoloc.estimation.registry import EstimatorSpec
 from geoloc.geometry import T_from_xy_yaw, wrap_angle_rad, yaw_of_R
 from geoloc.types import ImuSamples, PoseMeasurement, RelativeMotion
 
-__all__ = ["EkfConfig", "EkfEstimator", "ImuOnlyEkf", "ctra_step", "chi2_quantile", "STATE_NAMES"]
+__all__ = ["EkfConfig", "EkfEstimator", "ImuOnlyEkf", "ctra_step", "chi2_quantile", "STATE_NAMES", "SPECS"]
 
 log = logging.getLogger(__name__)
 
@@ -478,6 +479,16 @@ class EkfEstimator(Estimator):
         self._t_accepted = m.t_s
         self.stats["resets"] += 1
 
+    def statistics(self) -> dict:
+        if not getattr(self, "stats", None):
+            return {}
+        return {
+            "stats": dict(self.stats),
+            "rejected": self.stats["rejected"],  # the same keys as iSAM2's
+            "resets": self.stats["resets"],
+            "rejected_t_s": list(self.rejected_t_s),
+        }
+
     def _estimate(self, t_s: float, x: np.ndarray, P: np.ndarray) -> StateEstimate:
         T = T_from_xy_yaw(x[0], x[1], x[2], self._z_m)
         return StateEstimate(t_s, T, P[:3, :3].copy(), np.array([x[3] * T[0, 0], x[3] * T[1, 0], 0.0]))
@@ -490,3 +501,27 @@ class ImuOnlyEkf(EkfEstimator):
 
     def step(self, t_s: float, measurement: PoseMeasurement | None = None) -> StateEstimate:
         return super().step(t_s, None)
+
+
+#: the registry's specs (geoloc.estimation.registry; entry point ``geoloc.estimators``)
+SPECS = (
+    EstimatorSpec(
+        name="imu_only",
+        schema=EkfConfig,
+        config_file="estimators/ekf.yaml",
+        build=lambda cfg, T_body_imu, configs: ImuOnlyEkf(cfg, T_body_imu),
+        rows=(("imu_only", "causal"),),
+        takes_measurements=False,
+        order=0,
+        description="IMU-only dead reckoning (the EKF fed no measurements)",
+    ),
+    EstimatorSpec(
+        name="ekf",
+        schema=EkfConfig,
+        config_file="estimators/ekf.yaml",
+        build=lambda cfg, T_body_imu, configs: EkfEstimator(cfg, T_body_imu),
+        rows=(("ekf", "causal"),),
+        order=10,
+        description="the paper's CTRA EKF",
+    ),
+)

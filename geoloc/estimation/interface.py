@@ -141,6 +141,11 @@ class Estimator(abc.ABC):
         """The final estimate over all epochs; filters return the causal trajectory."""
         return self.causal_trajectory()
 
+    def statistics(self) -> dict:
+        """JSON-ready statistics of the run so far (update times, rejections, solver iterations). Keys shared by
+        the estimators that gate: ``rejected`` and ``resets`` (counts), ``rejected_t_s``."""
+        return {}
+
     def mark_motion_anchor(self) -> None:
         """The epoch just stepped is where the next relative motion (:meth:`add_motion`) starts."""
         raise NotImplementedError(f"{self.name} does not take relative motions (measures_motion is False)")

@@ -1,13 +1,18 @@
 """Geo-tracking a drive from its cameras, lidar and IMU: every estimator in the closed loop, side by side.
 
-- ``imu_only``: the IMU alone (no registration);
-- ``ekf`` and ``isam2``: each runs its own closed loop (:func:`geoloc.tracking.track`): its prediction centres
-  the search, its accepted registrations update it; iSAM2 gives two rows, online (causal) and smoothed;
-- ``batch``: batch smoothing of the full drive with the registrations (and lidar odometry) of the loop that held
-  best (fewest losses of track, then most registrations accepted; iSAM2's on a tie): the networks are not run
-  again;
-- ``batch_2nd_pass``: every frame re-registered around the batch trajectory (its marginal covariance plus the
-  loop's prior floor, ``TrackingConfig.prior_floor_sigma_m`` and ``_deg``, as the prior), then smoothed again.
+What each estimator does follows from what its spec (geoloc.estimation.registry) says it can do:
+
+- one that takes no measurements (``imu_only``) runs on the IMU alone;
+- a causal one (``ekf``, ``isam2``: its prediction carries a covariance) runs its own closed loop
+  (:func:`geoloc.tracking.track`): its prediction centres the search, its accepted registrations update it;
+  iSAM2 gives two rows, online (causal) and smoothed;
+- a smoother that cannot predict (``batch``) smooths the full drive with the registrations (and lidar odometry)
+  of the loop that held best (fewest losses of track, then most registrations accepted;
+  ``tracking.source_loop`` on a tie, and the loop run for it when the run has no causal estimator): the
+  networks are not run again;
+- then ``<row>_2nd_pass`` (``batch_2nd_pass``): every frame re-registered around its trajectory (its marginal
+  covariance plus the loop's prior floor, ``TrackingConfig.prior_floor_sigma_m`` and ``_deg``, as the prior),
+  then smoothed again.
 
 The registrations of each loop are kept in the result (and written by :func:`write_registrations`) so that
 smoothing again reuses them.
@@ -19,23 +24,16 @@ import logging
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from factors.runs import (
-    EstimatorRun,
-    RunConfigs,
-    RunInputs,
-    _statistics,
-    build_estimator,
-    evaluate_rows,
-    load_estimator_config,
-    prepare_inputs,
-    run_named,
-)
 from geoloc.aerial import TileSource
+from geoloc.estimation.registry import estimator_names, get_spec
+from geoloc.experiment.configs import RunConfigs
+from geoloc.experiment.inputs import RunInputs, prepare_inputs
+from geoloc.experiment.runs import EstimatorRun, build_estimator, evaluate_rows, run_named
 from geoloc.io.atomic import write_text_atomic
 from geoloc.io.generic_csv import write_measurements_csv
 from geoloc.io.odometry_csv import write_motions_csv
@@ -43,7 +41,6 @@ from geoloc.model.registration import RegistrationModel
 from geoloc.tracking import (
     FrameRegistrar,
     RegistrationRecord,
-    TrackingConfig,
     TrackingResult,
     registration_frames,
     track,
@@ -53,15 +50,33 @@ from geoloc.types import Drive, RelativeMotion
 __all__ = [
     "ClosedLoopResult",
     "run_closed_loop",
+    "closed_loop_rows",
     "reregister",
     "write_registrations",
     "write_motions",
-    "CLOSED_LOOP_ROWS",
+    "SECOND_PASS_SUFFIX",
 ]
 
 log = logging.getLogger(__name__)
 
-CLOSED_LOOP_ROWS = ("imu_only", "ekf", "isam2_online", "isam2_smoothed", "batch", "batch_2nd_pass")
+#: the rows of a smoother's second pass are its rows' labels with this suffix
+SECOND_PASS_SUFFIX = "_2nd_pass"
+
+
+def _smooths_a_loop(name: str) -> bool:
+    """A smoother that takes measurements but cannot centre a search: it smooths a loop's registrations."""
+    spec = get_spec(name)
+    return spec.takes_measurements and not spec.causal
+
+
+def closed_loop_rows(names: Sequence[str] | None = None, second_pass: bool = True) -> tuple[str, ...]:
+    """The rows :func:`run_closed_loop` gives for the estimators ``names`` (default: every registered one), in
+    table order (``imu_only, ekf, isam2_online, isam2_smoothed, batch, batch_2nd_pass``)."""
+    names = [n for n in estimator_names() if names is None or n in names]
+    rows = [label for n in names for label, _ in get_spec(n).rows]
+    if second_pass:
+        rows += [label + SECOND_PASS_SUFFIX for n in names if _smooths_a_loop(n) for label, _ in get_spec(n).rows]
+    return tuple(rows)
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,15 +85,16 @@ class ClosedLoopResult:
 
     Attributes:
         inputs: the prepared inputs (IMU, start, evaluation epochs) shared by every estimator.
-        runs: the comparison rows (:data:`CLOSED_LOOP_ROWS`, those that ran).
+        runs: the comparison rows (:func:`closed_loop_rows`).
         loops: estimator name -> its closed loop (``ekf``, ``isam2``).
-        second_pass: the re-registrations around the batch trajectory (empty without a second pass).
+        second_pass: second-pass row (``batch_2nd_pass``) -> the re-registrations around its smoother's
+            trajectory (empty without a second pass).
     """
 
     inputs: RunInputs
     runs: tuple[EstimatorRun, ...]
     loops: dict[str, TrackingResult]
-    second_pass: tuple[RegistrationRecord, ...] = ()
+    second_pass: dict[str, tuple[RegistrationRecord, ...]] = field(default_factory=dict)
 
 
 def reregister(frames: Sequence, trajectory, registrar: FrameRegistrar) -> tuple[RegistrationRecord, ...]:
@@ -99,10 +115,11 @@ def reregister(frames: Sequence, trajectory, registrar: FrameRegistrar) -> tuple
     return tuple(out)
 
 
-def _steadiest_loop(loops: dict[str, TrackingResult]) -> str:
-    """The loop whose registrations batch smooths: fewest losses, then most accepted; iSAM2 first on a tie."""
+def _steadiest_loop(loops: dict[str, TrackingResult], preferred: str) -> str:
+    """The loop whose registrations a smoother smooths: fewest losses, then most accepted; ``preferred`` first on
+    a tie."""
     counts = {n: loop.counts() for n, loop in loops.items()}
-    return min(counts, key=lambda n: (counts[n]["losses"], -counts[n]["accepted"], n != "isam2"))
+    return min(counts, key=lambda n: (counts[n]["losses"], -counts[n]["accepted"], n != preferred))
 
 
 def run_closed_loop(
@@ -110,24 +127,24 @@ def run_closed_loop(
     model: RegistrationModel | None,
     tiles: TileSource,
     cfg: RunConfigs,
-    tracking: TrackingConfig,
     second_pass: bool = True,
     method: str = "learned",
     progress: bool = False,
 ) -> ClosedLoopResult:
-    """Runs the estimators of ``cfg`` (in the order ``imu_only``, ``ekf``, ``isam2``, ``batch``) on a drive with
-    images, lidar and aerial tiles, registering in the loop (see the module docstring).
+    """Runs the estimators of ``cfg`` (in table order) on a drive with images, lidar and aerial tiles,
+    registering in the loop (see the module docstring).
 
     Args:
         drive: the drive (frames, IMU, rig, geo anchor; ground truth for the start and the evaluation).
         model: the registration model (None with ``method='ncc'``).
         tiles: the drive's aerial imagery.
-        cfg: the estimators' configs, start, metrics, validation (:func:`factors.runs.load_run_configs`).
-        tracking: the loop's config (registration rate, calibration, lost track).
-        second_pass: re-register around the batch trajectory and smooth again.
+        cfg: the estimators' configs, start, metrics, validation, the loop's config
+            (:func:`geoloc.experiment.configs.load_run_configs`).
+        second_pass: re-register around each smoother's trajectory and smooth again.
         method: ``learned`` or ``ncc``.
         progress: progress bars.
     """
+    tracking = cfg.tracking
     validation = replace(cfg.validation, min_measurements=0)  # the drive's own measurements are not used
     inputs = prepare_inputs(drive, cfg.start, cfg.measurements, validation)
     inputs = replace(inputs, measurements=(), held_out_t_s=np.zeros(0))  # the loop makes its own
@@ -141,41 +158,48 @@ def run_closed_loop(
     log.info("%s: %d frames to register, %d epochs", drive.name, len(frames), len(inputs.epochs_t_s))
     runs: list[EstimatorRun] = []
     loops: dict[str, TrackingResult] = {}
-    names = [n for n in ("imu_only", "ekf", "isam2", "batch") if n in cfg.estimators]
+    names = [n for n in estimator_names() if n in cfg.estimators]
+
+    def loop_of(name: str, est_cfg):
+        est = build_estimator(name, est_cfg, inputs, cfg)
+        return est, track(est, inputs.imu, frames, registrar, inputs.initial, inputs.t0_s, inputs.epochs_t_s,
+                          progress)  # fmt: skip
+
     for name in names:
-        est_cfg = cfg.estimators[name]
-        if name == "imu_only":
-            runs += run_named(name, inputs, est_cfg, cfg.metrics, progress)
-        elif name in ("ekf", "isam2"):
-            est = build_estimator(name, est_cfg, inputs.T_body_imu)
-            res = track(est, inputs.imu, frames, registrar, inputs.initial, inputs.t0_s, inputs.epochs_t_s, progress)
+        spec, est_cfg = get_spec(name), cfg.estimators[name]
+        if not spec.takes_measurements:
+            runs += run_named(name, inputs, est_cfg, cfg.metrics, progress, cfg)
+        elif spec.causal:
+            est, res = loop_of(name, est_cfg)
             loops[name] = res
-            extra = {**_statistics(name, est), "registration": res.counts(), "events": [asdict(e) for e in res.events]}
+            extra = {**est.statistics(), "registration": res.counts(), "events": [asdict(e) for e in res.events]}
             runs += evaluate_rows(name, est, res.causal, res.final, res.wall_s, inputs, cfg.metrics, extra)
-    second: tuple[RegistrationRecord, ...] = ()
-    if "batch" in cfg.estimators:
-        if not loops:  # batch alone (geoloc smooth): its registrations come from an iSAM2 loop that is not a row
-            est = build_estimator("isam2", load_estimator_config("isam2"), inputs.T_body_imu)
-            loops["isam2"] = track(est, inputs.imu, frames, registrar, inputs.initial, inputs.t0_s,
-                                   inputs.epochs_t_s, progress)  # fmt: skip
-        source_name = _steadiest_loop(loops)
+    second: dict[str, tuple[RegistrationRecord, ...]] = {}
+    smoothers = [n for n in names if _smooths_a_loop(n)]
+    if smoothers and not loops:  # a smoother alone (geoloc smooth): the registrations of a loop that is no row
+        source = tracking.source_loop
+        if not get_spec(source).causal:
+            raise ValueError(f"tracking.source_loop={source!r}: not an estimator that can run a closed loop")
+        loops[source] = loop_of(source, cfg.config_of(source))[1]
+    for name in smoothers:
+        source_name = _steadiest_loop(loops, tracking.source_loop)
         source = loops[source_name]
         inputs = replace(inputs, motions=source.motions)  # the lidar odometry of that loop
-        first = run_named("batch", replace(inputs, measurements=source.measurements), cfg.estimators["batch"],
-                          cfg.metrics, progress)  # fmt: skip
+        first = run_named(name, replace(inputs, measurements=source.measurements), cfg.estimators[name],
+                          cfg.metrics, progress, cfg)  # fmt: skip
         for r in first:
             r.extra["registrations_from"] = source_name
         runs += first
         if second_pass:
             t0 = time.perf_counter()
-            second = reregister(frames, first[0].trajectory, registrar)
-            meas = tuple(m for m in (r.measurement for r in second) if m is not None)
-            again = run_named("batch", replace(inputs, measurements=meas), cfg.estimators["batch"], cfg.metrics,
-                              progress)  # fmt: skip
+            records = second[first[0].label + SECOND_PASS_SUFFIX] = reregister(frames, first[0].trajectory, registrar)
+            meas = tuple(m for m in (r.measurement for r in records) if m is not None)
+            again = run_named(name, replace(inputs, measurements=meas), cfg.estimators[name], cfg.metrics,
+                              progress, cfg)  # fmt: skip
             elapsed = time.perf_counter() - t0
             for r in again:
-                counts = {"registrations": len(second), "accepted": len(meas)}
-                relabel = {"label": "batch_2nd_pass"}  # one name per row: in tables, files and legends
+                counts = {"registrations": len(records), "accepted": len(meas)}
+                relabel = {"label": r.label + SECOND_PASS_SUFFIX}  # one name per row: in tables, files and legends
                 runs.append(replace(r, **relabel, runtime_s=elapsed, trajectory=replace(r.trajectory, **relabel),
                                     metrics=None if r.metrics is None else replace(r.metrics, **relabel),
                                     metrics_held_out=None if r.metrics_held_out is None

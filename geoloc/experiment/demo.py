@@ -2,12 +2,12 @@
 
 A town is generated on the fly (seed 4001 by default: outside every training, validation and evaluation seed),
 two minutes of driving are simulated with only the frames that are registered rendered (one a second), and every
-estimator tracks it from its cameras, lidar and IMU (:func:`factors.closed_loop.run_closed_loop`). Written to the
-output folder: the drive (``drive/``, KITTI-360 layout and aerial tiles; kept, so a rerun skips the simulation),
-``comparison.json`` (the keys of ``geoloc compare``), every estimator's TUM file, the registrations of each loop
-(``registrations/``), and pictures: ``aerial.png`` (the trajectories over the orthophoto), ``errors.png`` (error
-over time), ``comparison.png``, ``trajectories.png`` and ``registration.png`` (one registration: aerial crop,
-features, lifted ground features, scores).
+estimator tracks it from its cameras, lidar and IMU (:func:`geoloc.experiment.closed_loop.run_closed_loop`).
+Written to the output folder: the drive (``drive/``, KITTI-360 layout and aerial tiles; kept, so a rerun skips
+the simulation), ``comparison.json`` (the keys of ``geoloc compare``), every estimator's TUM file, the
+registrations of each loop (``registrations/``), and pictures: ``aerial.png`` (the trajectories over the
+orthophoto), ``errors.png`` (error over time), ``comparison.png``, ``trajectories.png`` and ``registration.png``
+(one registration: aerial crop, features, lifted ground features, scores).
 """
 
 from __future__ import annotations
@@ -19,8 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from factors.closed_loop import run_closed_loop, write_motions, write_registrations
-from factors.runs import ESTIMATORS, format_table, load_run_configs, write_outputs
+from geoloc.estimation.registry import estimator_names
+from geoloc.experiment.closed_loop import run_closed_loop
+from geoloc.experiment.configs import load_run_configs
+from geoloc.experiment.drive_run import DriveRun, write_drive_run
+from geoloc.experiment.report import format_table
 from geoloc.tracking import FrameRegistrar
 
 __all__ = ["DEMO_SEED", "run_demo", "draw_registration"]
@@ -126,8 +129,8 @@ def run_demo(
     drive = open_drive(drive_dir)
     tiles = TileSource(drive_dir / "aerial")
     model, info = load_model()
-    cfg = load_run_configs(ESTIMATORS)
-    res = run_closed_loop(drive, model, tiles, cfg, cfg.tracking, progress=progress)
+    cfg = load_run_configs(estimator_names())
+    res = run_closed_loop(drive, model, tiles, cfg, progress=progress)
     t_track = time.perf_counter() - t0 - t_sim
     print(format_table(res.runs))
     for name, loop in res.loops.items():
@@ -139,11 +142,7 @@ def run_demo(
             )
     context = {"drive": drive.name, "command": "demo", "town": {"seed": seed, "style": style},
                "duration_s": duration_s, "model_info": info, "registration": "loop"}  # fmt: skip
-    for name, loop in res.loops.items():
-        write_registrations(out / "registrations", name, loop.records)
-        write_motions(out / "registrations", name, loop.motions)
-    write_registrations(out / "registrations", "batch_2nd_pass", res.second_pass)
-    result = write_outputs(out, res.runs, res.inputs, "comparison.json", context, drive.anchor)
+    result = write_drive_run(out, DriveRun(drive, "loop", res.inputs, res.runs, context, res), "comparison.json")
     draw_on_aerial(drive, tiles, res.runs, out / "aerial.png")
     loop = res.loops.get("isam2") or next(iter(res.loops.values()))
     accepted = [r for r in loop.records if r.status == "accepted"]
