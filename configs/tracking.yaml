@@ -3,10 +3,16 @@
 register_every_n: 1
 prior_floor_sigma_m: 1.0        # added to the prediction's sigmas (as variances) for the calibration's prior:
 prior_floor_sigma_deg: 1.0      # consecutive registrations share errors no estimator models (0: the paper)
+second_pass:                    # re-registration around a smoother's trajectory (batch_2nd_pass)
+  match_s: 0.05                 # a frame takes the trajectory's nearest epoch within this
+  min_sigma_m: 1.0              # the prior where the smoother has no covariance: the floor, at least this
+  min_sigma_deg: 1.0
 source_loop: isam2              # whose loop registers for batch smoothing alone (geoloc smooth), and wins ties
 shared_frames_once: true        # an accumulated registration's R times its frames (no effect on single frames)
 lost:
-  max_position_sigma_m: 4.0     # lost when the prediction's position sigma exceeds this (3 sigma = the search)
+  max_position_sigma_m: null    # lost when the prediction's position sigma exceeds this; null: the model's
+                                # search radius over search_n_sigma (4 m for the shipped model's 12 m)
+  search_n_sigma: 3.0           # a search spans this many prior sigmas (also the wide search's prior widening)
   max_rejections: 5             # ... or after this many rejected registrations in a row
   wide_search_radius_m: 24.0    # while lost: translations searched, each axis
   wide_n_rotations: 41          # ... and rotations, evenly spaced over +-wide_max_rotation_deg

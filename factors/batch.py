@@ -312,7 +312,7 @@ class BatchSmoother(Estimator):
         optimizer.setInlierCostThresholds(0.5 * self.cfg.graph.measurement.robust_k**2)
         result = optimizer.optimize()
         weights = np.asarray(optimizer.getWeights())
-        self._gnc_outliers = {k for i, k in meas_idx.items() if weights[i] < 0.5}
+        self._gnc_outliers = {k for i, k in meas_idx.items() if weights[i] < self.cfg.batch.gnc_outlier_weight}
         return result, -1
 
     def _initial_values(self) -> gtsam.Values:

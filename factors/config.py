@@ -191,6 +191,7 @@ class Isam2Config:
             measurements are accepted until they have passed the gate for ``recovered_after_s``: a smoother lost
             beyond its own gate recovers, as the EKF does. 0 disables.
         recovered_after_s: see ``reset_after_s``.
+        reseed_yaw_sigma_deg: the heading's sigma of a re-seeded state when its measurement has no yaw.
     """
 
     RANGES: ClassVar[dict[str, str]] = {
@@ -202,6 +203,7 @@ class Isam2Config:
         "gate_probability": "(0, 1)",
         "reset_after_s": ">=0",
         "recovered_after_s": ">=0",
+        "reseed_yaw_sigma_deg": ">0",
     }
 
     lag_s: float = 5.0
@@ -216,6 +218,7 @@ class Isam2Config:
     gate_probability: float = 0.9999
     reset_after_s: float = 5.0
     recovered_after_s: float = 1.0
+    reseed_yaw_sigma_deg: float = 5.0
 
 
 @dataclass
@@ -235,12 +238,15 @@ class BatchConfig:
             ``measurements`` (the IMU prediction moved to every measurement, outliers included).
         optimizer: ``lm`` (Levenberg-Marquardt with the graph's kernel) or ``gnc`` (graduated non-convexity first,
             which needs no good start: docs/estimators.md, "Robustness").
+        gnc_outlier_weight: with ``gnc``, a measurement whose final weight is below this is an outlier (left out
+            of the later passes and reported).
     """
 
     RANGES: ClassVar[dict[str, str]] = {
         "max_iterations": ">=1",
         "relative_error_tol": ">=0",
         "relinearize_passes": ">=0",
+        "gnc_outlier_weight": "(0, 1)",
     }
 
     max_iterations: int = 100
@@ -249,6 +255,7 @@ class BatchConfig:
     relinearize_passes: int = 1
     initialization: str = "gated_ekf"
     optimizer: str = "lm"
+    gnc_outlier_weight: float = 0.5
 
 
 @dataclass

@@ -218,7 +218,7 @@ class Isam2Estimator(Estimator):
         if m.has_yaw:
             cov = np.asarray(m.cov, np.float64)
         else:
-            cov = np.diag([1.0, 1.0, np.deg2rad(5.0) ** 2])  # yaw unknown to 5 deg when not measured
+            cov = np.diag([1.0, 1.0, np.deg2rad(self.cfg.isam2.reseed_yaw_sigma_deg) ** 2])  # yaw not measured
             cov[:2, :2] = np.asarray(m.cov)[:2, :2]
         pcfg = self.cfg.graph.prior
         info = pose_information_xy_yaw(cov, T[:3, :3], pcfg.roll_pitch_sigma_rad, pcfg.z_sigma_m)

@@ -4,7 +4,9 @@ after each frame the current pose with its covariance and its latitude, longitud
 :class:`StreamingTracker` is the loop of :mod:`geoloc.tracking` (predict -> crop -> register -> calibrate ->
 update, lost track and recovery, lidar odometry between registered frames) one frame at a time;
 :func:`geoloc.tracking.track` drives it over a recorded drive, so ``geoloc track``, ``compare`` and the demo run
-exactly what a vehicle runs. Typical use::
+exactly what a vehicle runs. It feeds its estimator through the one epoch driver
+(:class:`geoloc.estimation.driver.EpochDriver`), as :func:`geoloc.estimation.interface.run_estimator` does with a
+drive's own measurements: the same IMU hand-over, time checks and failure messages. Typical use::
 
     tracker = StreamingTracker(estimator, FrameRegistrar.live(model, rig, anchor, tiles), initial, t0_s)
     for message in vehicle:
@@ -28,8 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from geoloc.estimation.driver import EpochDriver
 from geoloc.estimation.gating import chi2_quantile
-from geoloc.estimation.interface import EstimationError, Estimator, InitialState, StateEstimate
+from geoloc.estimation.interface import Estimator, InitialState, StateEstimate
 from geoloc.geometry import compose_xy_yaw, inv_T, relative_xy_yaw
 from geoloc.io.geo_outputs import geo_rows
 from geoloc.odometry import scan_odometry
@@ -92,16 +95,14 @@ class StreamingTracker:
         self.t0_s = float(t0_s)
         cfg = registrar.cfg
         self._lost_cfg = cfg.lost
-        self._wide_cov = np.diag([(cfg.lost.wide_search_radius_m / 3.0) ** 2] * 2
-                                 + [(math.radians(cfg.lost.wide_max_rotation_deg) / 3.0) ** 2])  # fmt: skip
+        n = cfg.lost.search_n_sigma
+        self._wide_cov = np.diag([(cfg.lost.wide_search_radius_m / n) ** 2] * 2
+                                 + [(math.radians(cfg.lost.wide_max_rotation_deg) / n) ** 2])  # fmt: skip
+        self._max_sigma_m = registrar.max_position_sigma_m
         self._floor = cfg.prior_floor_cov()
         self._odo_cfg = cfg.odometry
         self._use_odometry = cfg.odometry.enabled and estimator.measures_motion and registrar.drive.rig is not None
-        estimator.initialize(self.t0_s, initial)
-        self._t_s = self.t0_s  # the last epoch
-        self._imu: ImuSamples | None = None  # pushed samples; those from _imu_next on not yet given to the estimator
-        self._imu_next = 0
-        self._imu_last_s = -math.inf
+        self._driver = EpochDriver(estimator, initial, self.t0_s)  # IMU buffer, epochs, failures
         self.records: list[RegistrationRecord] = []
         self.events: list[TrackEvent] = []
         self.lost = False
@@ -121,49 +122,15 @@ class StreamingTracker:
     # ------------------------------------------------------------------ input
 
     def push_imu(self, samples: ImuSamples) -> None:
-        """Adds IMU samples (IMU frame, time-ordered, after those pushed before)."""
-        if len(samples.t_s) == 0:
-            return
-        keep = samples.t_s >= self.t0_s
-        if not keep.all():
-            i0 = int(np.argmax(keep)) if keep.any() else len(keep)
-            samples = samples.rows(i0, len(keep))
-            if len(samples.t_s) == 0:
-                return
-        if samples.t_s[0] <= self._imu_last_s:
-            raise ValueError(f"push_imu: samples at t={samples.t_s[0]:.6f} s are not after the last pushed one "
-                             f"(t={self._imu_last_s:.6f} s)")  # fmt: skip
-        self._imu_last_s = float(samples.t_s[-1])
-        if self._imu is not None and self._imu_next < len(self._imu.t_s):  # the pending tail, then the new samples
-            old = self._imu
-            j = self._imu_next
-            samples = ImuSamples(np.concatenate([old.t_s[j:], samples.t_s]),
-                                 np.concatenate([old.accel_mps2[j:], samples.accel_mps2]),
-                                 np.concatenate([old.gyro_radps[j:], samples.gyro_radps]))  # fmt: skip
-        self._imu, self._imu_next = samples, 0
-
-    def _feed_imu(self, t_s: float) -> None:
-        """Gives the estimator the pushed samples at or before ``t_s``."""
-        if self._imu is None:
-            return
-        k = int(np.searchsorted(self._imu.t_s, t_s, side="right"))
-        if k > self._imu_next:  # an index into the pushed samples: no copy of what is still to come
-            self.estimator.add_imu(self._imu.rows(self._imu_next, k))
-            self._imu_next = k
-
-    def _check_time(self, t_s: float) -> None:
-        if not t_s > self._t_s:
-            raise ValueError(f"epoch t={t_s:.6f} s: not after the last epoch (t={self._t_s:.6f} s)")
+        """Adds IMU samples (IMU frame, time-ordered, after those pushed before; those before ``t0_s`` dropped)."""
+        self._driver.push_imu(samples)
 
     # ------------------------------------------------------------------ epochs
 
     def advance(self, t_s: float) -> TrackOutput:
         """Steps the estimator to ``t_s`` with the IMU alone (the pose at a time between frames)."""
         t0 = time.perf_counter()
-        t_s = float(t_s)
-        self._check_time(t_s)
-        self._feed_imu(t_s)
-        state = self._step(t_s, None)
+        state = self._driver.step(float(t_s), None)
         self._wall_s += time.perf_counter() - t0
         return self._output(state, None, time.perf_counter() - t0)
 
@@ -180,9 +147,9 @@ class StreamingTracker:
         """
         t0 = time.perf_counter()
         t = float(frame.t_s)
-        self._check_time(t)
-        self._feed_imu(t)
-        pred = self.estimator.predict(t)
+        if not t > self._driver.t_s:
+            raise ValueError(f"epoch t={t:.6f} s: not after the last epoch (t={self._driver.t_s:.6f} s)")
+        pred = self._driver.predict(t)
         self._check_lost(t, pred)
         prior_cov = np.array(pred.cov_xy_yaw, np.float64) + self._floor
         if self.lost:  # the prediction is not to be trusted: widen the prior's window to the wide search
@@ -207,17 +174,17 @@ class StreamingTracker:
                                        self.registrar.drive.rig.T_body_lidar,
                                        inv_T(last.T_world_body) @ pred.T_world_body, self._odo_cfg)  # fmt: skip
                 if isinstance(motion, RelativeMotion):
-                    self.estimator.add_motion(motion)
+                    self._driver.add_motion(motion)
                     self.motions.append(motion)
                 else:
                     self.motion_failures.append((t, motion))
                     log.debug("%s: no lidar odometry to t=%.2f s: %s", self.estimator.name, t, motion)
             self.odometry_s += time.perf_counter() - t1
-        state = self._step(t, m)
+        state = self._driver.step(t, m)
         self._last = state
         if self._use_odometry:
             self._scan_prev = None if scan is None else (t, scan)
-            self.estimator.mark_motion_anchor()
+            self._driver.mark_motion_anchor()
         latency = time.perf_counter() - t0
         self.latencies_s.append(latency)
         self._wall_s += latency
@@ -227,7 +194,7 @@ class StreamingTracker:
         cfg = self._lost_cfg
         sigma_m = _position_sigma_m(pred.cov_xy_yaw)
         why = None
-        if sigma_m > cfg.max_position_sigma_m:
+        if sigma_m > self._max_sigma_m:
             why = f"position sigma {sigma_m:.1f} m"
         elif self._rejections >= cfg.max_rejections:
             why = f"{self._rejections} registrations rejected in a row"
@@ -269,16 +236,6 @@ class StreamingTracker:
             log.info("%s: recovered at t=%.2f s", self.estimator.name, t)
         return rec.measurement
 
-    def _step(self, t: float, m) -> StateEstimate:
-        try:
-            state = self.estimator.step(t, m)
-        except (RuntimeError, np.linalg.LinAlgError) as e:
-            raise EstimationError(f"{self.estimator.name}: failed at the epoch t={t:.3f} s: {e}") from e
-        if not np.isfinite(state.T_world_body).all():
-            raise EstimationError(f"{self.estimator.name}: non-finite state at the epoch t={t:.3f} s")
-        self._t_s = t
-        return state
-
     def _output(self, state: StateEstimate, rec: RegistrationRecord | None, latency_s: float) -> TrackOutput:
         cov = np.asarray(state.cov_xy_yaw, np.float64)
         _, lat, lon, bearing, s_east, s_north, s_bearing = geo_rows(self._anchor, [state.t_s], state.T_world_body[None],
@@ -290,9 +247,10 @@ class StreamingTracker:
 
     def result(self) -> TrackingResult:
         """The trajectories (causal and final), every registration attempt, every loss and recovery so far."""
+        causal, final = self._driver.trajectories()
         return TrackingResult(
-            causal=self.estimator.causal_trajectory(),
-            final=self.estimator.final_trajectory(),
+            causal=causal,
+            final=final,
             records=tuple(self.records),
             events=tuple(self.events),
             wall_s=self._wall_s,

@@ -67,7 +67,11 @@ class LostConfig:
     """When the tracker counts itself lost, and how it searches then.
 
     Attributes:
-        max_position_sigma_m: lost when the prediction's largest position sigma exceeds this.
+        max_position_sigma_m: lost when the prediction's largest position sigma exceeds this; None (default):
+            the normal search's radius (the model's ``search_radius_m``) over ``search_n_sigma``, so that lost
+            means "the search no longer covers the prediction's ``search_n_sigma`` sigmas".
+        search_n_sigma: how many sigmas of the prior a search spans: sets the lost threshold above and, while
+            lost, the prior's widening (the wide search's radius and rotation range over it).
         max_rejections: lost after this many rejected registrations in a row.
         nis_window: lost when the normalised innovations squared of the last this many accepted registrations
             sum to more than ...
@@ -79,6 +83,7 @@ class LostConfig:
 
     RANGES: ClassVar[dict[str, str]] = {
         "max_position_sigma_m": ">0",
+        "search_n_sigma": ">0",
         "max_rejections": ">=1",
         "nis_window": ">=1",
         "nis_probability": "(0, 1)",
@@ -87,13 +92,31 @@ class LostConfig:
         "wide_max_rotation_deg": ">=0",
     }
 
-    max_position_sigma_m: float = 4.0
+    max_position_sigma_m: float | None = None
+    search_n_sigma: float = 3.0
     max_rejections: int = 5
     nis_window: int = 5
     nis_probability: float = 0.999
     wide_search_radius_m: float = 24.0
     wide_n_rotations: int = 41
     wide_max_rotation_deg: float = 20.0
+
+
+@dataclass
+class SecondPassConfig:
+    """Re-registration around a smoother's trajectory (geoloc.experiment.closed_loop.reregister).
+
+    Attributes:
+        match_s: a frame is registered again at the trajectory's nearest epoch when it is within this.
+        min_sigma_m: where the smoother gives no covariance, the prior is the loop's floor but at least this ...
+        min_sigma_deg: ... and this for the heading.
+    """
+
+    RANGES: ClassVar[dict[str, str]] = {"match_s": ">=0", "min_sigma_m": ">0", "min_sigma_deg": ">0"}
+
+    match_s: float = 0.05
+    min_sigma_m: float = 1.0
+    min_sigma_deg: float = 1.0
 
 
 @dataclass
@@ -118,6 +141,7 @@ class TrackingConfig:
         lost: losing and recovering track.
         odometry: lidar odometry between consecutive registered frames, for estimators that take relative
             motions (:attr:`~geoloc.estimation.interface.Estimator.measures_motion`).
+        second_pass: re-registration around a smoother's trajectory.
         source_loop: the causal estimator whose closed loop registers the frames for a smoother that cannot run
             a loop itself (batch) when the run has no causal estimator of its own (``geoloc smooth``), and the
             loop preferred on a tie (geoloc.experiment.closed_loop).
@@ -138,6 +162,7 @@ class TrackingConfig:
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     lost: LostConfig = field(default_factory=LostConfig)
     odometry: LidarOdometryConfig = field(default_factory=LidarOdometryConfig)
+    second_pass: SecondPassConfig = field(default_factory=SecondPassConfig)
     source_loop: str = "isam2"
 
     def prior_floor_cov(self) -> np.ndarray:
@@ -302,6 +327,15 @@ class FrameRegistrar:
         acc_s = model_cfg.accumulate_s if self.cfg.accumulate_s is None else self.cfg.accumulate_s
         self.window = FrameWindow(acc_s, model_cfg.accumulate_max_frames)
         self._scan: tuple[int, LidarScan] | None = None  # the last frame's scan: registration and odometry read it
+
+    @property
+    def max_position_sigma_m(self) -> float:
+        """The lost threshold on the prediction's position sigma (``lost.max_position_sigma_m``, or the normal
+        search's radius over ``lost.search_n_sigma``)."""
+        lost = self.cfg.lost
+        if lost.max_position_sigma_m is not None:
+            return float(lost.max_position_sigma_m)
+        return float(self.normal.cfg.search_radius_m) / lost.search_n_sigma
 
     @classmethod
     def live(cls, model: RegistrationModel, rig, anchor, tiles: TileSource, cfg: TrackingConfig | None = None,

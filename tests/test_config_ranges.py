@@ -43,7 +43,7 @@ from geoloc.sim.route import RouteConfig
 from geoloc.sim.sensors import CameraConfig, LidarConfig, SensorConfig
 from geoloc.sim.town import STYLES, TownConfig, load_town_config
 from geoloc.sim.world import WorldConfig
-from geoloc.tracking import LostConfig, TrackingConfig, load_tracking_config
+from geoloc.tracking import LostConfig, SecondPassConfig, TrackingConfig, load_tracking_config
 from geoloc.train.data import TrainDataConfig
 from geoloc.train.samples import AugmentConfig
 from geoloc.train.trainer import OptimConfig, TrainConfig, ValConfig
@@ -265,7 +265,9 @@ BAD = [
     (ConstraintConfig, "lateral_sigma_mps=0", None),
     (GraphConfig, "prior.roll_pitch_sigma_rad=-0.1", None),
     (Isam2Config, "gate_probability=0", None),
+    (Isam2Config, "reseed_yaw_sigma_deg=0", None),
     (BatchConfig, "relative_error_tol=-1e-5", None),
+    (BatchConfig, "gnc_outlier_weight=1", None),
     (Isam2EstimatorConfig, "isam2.gate_probability=1.5", None),
     (BatchEstimatorConfig, "graph.constraints.vertical_sigma_mps=-0.3", None),
     (MetricsConfig, "lost_threshold_m=0", None),
@@ -295,6 +297,8 @@ BAD = [
     (CalibrationConfig, "unmeasured_spread=1.5", None),
     (ValidationConfig, "min_measurement_share=2", None),
     (LostConfig, "nis_probability=1", None),
+    (LostConfig, "search_n_sigma=0", None),
+    (SecondPassConfig, "match_s=-0.01", None),
     (TrackingConfig, "calibration.cov_scale=0", None),
 ]
 

@@ -1,6 +1,6 @@
-"""The layering (README, "Code layout"; docs/estimators.md): ``factors`` imports only geoloc's types, geometry and estimation interface
-(interface, registry, gating); ``geoloc`` never imports ``factors`` or ``runners``. Read from the source (every
-import statement, top level or inside functions), so a lazy import cannot hide a dependency."""
+"""The layering (README, "Code layout"; docs/estimators.md): ``factors`` imports only geoloc's types, geometry and
+estimation interface (interface, registry, gating); ``geoloc`` never imports ``factors`` or ``runners``. Read from
+the source (every import statement, top level or inside functions), so a lazy import cannot hide a dependency."""
 
 from __future__ import annotations
 

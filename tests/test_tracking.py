@@ -192,6 +192,8 @@ class _StubRegistrar:
     """Registrations without networks: the ground truth moved by ``offset(k)`` for the k-th registration, with a
     tight covariance, gated against the prior as :func:`geoloc.calibration.calibrate_volume` gates."""
 
+    max_position_sigma_m = 12.0 / 3.0  # as FrameRegistrar's for the shipped model's search
+
     def __init__(self, drive, cfg, offset):
         self.cfg, self.drive, self.offset, self.k = cfg, drive, offset, 0
 
@@ -312,3 +314,20 @@ def test_streaming_tracker_live_frames_answer_as_the_drive_loop(sim_root, model)
         tracker.push_frame(live)
     with pytest.raises(ValueError, match="not after the last pushed"):
         tracker.push_imu(ImuSamples(np.array([t0 + 0.5]), imu.accel_mps2[:1], imu.gyro_radps[:1]))
+
+
+def test_the_lost_threshold_follows_the_search(sim_root, model):
+    """lost.max_position_sigma_m None: the model's search radius over lost.search_n_sigma (4 m for the shipped
+    12 m); a number overrides it."""
+    from dataclasses import replace
+
+    from geoloc.tracking import FrameRegistrar
+
+    drive = open_drive(sim_root)
+    cfg = load_tracking_config()
+    reg = FrameRegistrar(model, model.cfg, drive, TileSource(sim_root / "aerial"), cfg)
+    assert reg.max_position_sigma_m == pytest.approx(model.cfg.search_radius_m / 3.0)
+    narrow = replace(model.cfg, search_radius_m=6.0)
+    assert FrameRegistrar(model, narrow, drive, TileSource(sim_root / "aerial"), cfg).max_position_sigma_m == 2.0
+    fixed = replace(cfg, lost=replace(cfg.lost, max_position_sigma_m=7.5))
+    assert FrameRegistrar(model, model.cfg, drive, TileSource(sim_root / "aerial"), fixed).max_position_sigma_m == 7.5

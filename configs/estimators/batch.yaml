@@ -9,3 +9,4 @@ batch:
                                       # attitude, velocity-form directions) around the solution, solve again
   initialization: gated_ekf           # start LM from a gated EKF pass (outliers never become start values) | measurements
   optimizer: lm                       # lm | gnc (graduated non-convexity first; needs no good start)
+  gnc_outlier_weight: 0.5             # gnc: a measurement weighted below this at the end is an outlier

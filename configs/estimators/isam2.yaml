@@ -14,3 +14,4 @@ isam2:
   gate_probability: 0.9999
   reset_after_s: 5.0                  # nothing accepted for 5 s: accept measurements until they
   recovered_after_s: 1.0              # have passed the gate for 1 s
+  reseed_yaw_sigma_deg: 5.0           # heading sigma of a re-seeded state whose measurement has no yaw

@@ -12,7 +12,8 @@ and any other time such as ground-truth frames or held-out epochs). Between epoc
     traj = est.causal_trajectory()         # what was known at each epoch when it happened
     traj = est.final_trajectory()          # smoothed over all epochs (== causal for filters)
 
-``run_estimator`` drives any estimator over a drive's IMU and measurements in time order.
+``run_estimator`` drives any estimator over a drive's IMU and measurements in time order, through the one epoch
+driver (geoloc.estimation.driver) that the closed loop (geoloc.streaming) uses too.
 """
 
 from __future__ import annotations
@@ -207,7 +208,8 @@ def run_estimator(
     progress: bool = False,
     motions: Sequence[RelativeMotion] = (),
 ) -> tuple[Trajectory, Trajectory]:
-    """Feeds IMU and measurements to ``estimator`` in time order.
+    """Feeds IMU and measurements to ``estimator`` in time order, through the epoch driver
+    (:class:`geoloc.estimation.driver.EpochDriver`) with the drive's measurements as the source.
 
     Epochs are every measurement time, every relative motion's start and end (when the estimator takes them) and
     every ``extra_epochs_t_s`` after ``t0_s``; IMU samples are handed over up to each epoch before it is stepped,
@@ -221,6 +223,7 @@ def run_estimator(
         EstimationError: the estimator failed (a solver error) or produced a non-finite pose; the message names
             the estimator, the epoch and the last inputs before it.
     """
+    from geoloc.estimation.driver import EpochDriver
     from geoloc.progress import progress_bar
 
     by_time: dict[float, PoseMeasurement] = {}
@@ -234,62 +237,18 @@ def run_estimator(
         extra.append(np.array(sorted(starts | set(ends)), np.float64))
     epochs = epoch_times(measurements, np.concatenate(extra) if extra else None)
     epochs = epochs[epochs > t0_s]
-    estimator.initialize(t0_s, initial)
+    driver = EpochDriver(estimator, initial, t0_s)
+    driver.push_imu(imu)
     if float(t0_s) in starts:
-        estimator.mark_motion_anchor()
-    j = int(np.searchsorted(imu.t_s, t0_s, side="left"))
-    last_m: PoseMeasurement | None = None
+        driver.mark_motion_anchor()
     for t in progress_bar(epochs, desc=estimator.name, unit="epoch", enabled=progress, leave=False):
-        k = int(np.searchsorted(imu.t_s, t, side="right"))
-        m = by_time.get(float(t))
-        try:
-            if k > j:
-                estimator.add_imu(imu.rows(j, k))
-                j = k
-            if float(t) in ends:
-                estimator.add_motion(ends[float(t)])
-            state = estimator.step(float(t), m)
-            if float(t) in starts:
-                estimator.mark_motion_anchor()
-        except (RuntimeError, np.linalg.LinAlgError) as e:  # GTSAM's solver errors are RuntimeErrors
-            raise EstimationError(_failure(estimator.name, float(t), imu, j, last_m, _first_line(e))) from e
-        last_m = m if m is not None else last_m
-        if not np.isfinite(state.T_world_body).all():  # (covariances may be NaN: unknown, e.g. batch's causal pass)
-            raise EstimationError(_failure(estimator.name, float(t), imu, j, last_m, "non-finite state"))
-    try:
-        causal, final = estimator.causal_trajectory(), estimator.final_trajectory()
-    except (RuntimeError, np.linalg.LinAlgError) as e:
-        raise EstimationError(f"{estimator.name}: failed after the last epoch: {_first_line(e)}") from e
-    for traj in (causal, final):
-        bad = ~np.isfinite(traj.T_world_body).all(axis=(1, 2))
-        if bad.any():
-            t_bad = float(traj.t_s[int(np.argmax(bad))])
-            k = int(np.searchsorted(imu.t_s, t_bad, side="right"))
-            before = [m for m in measurements if m.t_s <= t_bad]
-            what = f"non-finite state in its final trajectory ({int(bad.sum())} of {len(bad)} epochs)"
-            raise EstimationError(_failure(estimator.name, t_bad, imu, k, before[-1] if before else None, what))
-    return causal, final
+        if float(t) in ends:
+            driver.add_motion(ends[float(t)])
+        driver.step(float(t), by_time.get(float(t)))
+        if float(t) in starts:
+            driver.mark_motion_anchor()
+    return driver.trajectories()
 
 
 class EstimationError(RuntimeError):
     """An estimator that failed or produced a non-finite state (the message names the epoch and last inputs)."""
-
-
-def _first_line(e: BaseException) -> str:
-    text = str(e).strip().splitlines()
-    return f"{type(e).__name__}: {text[0] if text else ''}"
-
-
-def _failure(name: str, t_s: float, imu: ImuSamples, n_imu: int, m: PoseMeasurement | None, what: str) -> str:
-    """The message of an :class:`EstimationError`: the epoch and the last IMU sample and measurement before it."""
-    parts = [f"{name}: {what} at the epoch t={t_s:.3f} s"]
-    if n_imu > 0:
-        i = n_imu - 1
-        parts.append(
-            f"last IMU sample {i} at t={imu.t_s[i]:.3f} s (accel {np.round(imu.accel_mps2[i], 3).tolist()} m/s^2, "
-            f"gyro {np.round(imu.gyro_radps[i], 4).tolist()} rad/s)"
-        )
-    if m is not None:
-        yaw = "" if not m.has_yaw else f", yaw {m.yaw_rad:.3f} rad"
-        parts.append(f"last measurement at t={m.t_s:.3f} s (xy {np.round(m.xy_m, 3).tolist()} m{yaw})")
-    return "; ".join(parts)

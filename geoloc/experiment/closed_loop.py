@@ -98,16 +98,18 @@ class ClosedLoopResult:
 
 
 def reregister(frames: Sequence, trajectory, registrar: FrameRegistrar) -> tuple[RegistrationRecord, ...]:
-    """Registers every frame again with the search centred on ``trajectory`` (nearest epoch within 50 ms) and
-    its covariance plus the loop's prior floor (``registrar.cfg``) as the prior; where the smoother has no
-    covariance, the floor but at least 1 m / 1 deg."""
+    """Registers every frame again with the search centred on ``trajectory`` (its nearest epoch within
+    ``tracking.second_pass.match_s``) and its covariance plus the loop's prior floor (``registrar.cfg``) as the
+    prior; where the smoother has no covariance, the floor but at least ``second_pass.min_sigma_m`` and
+    ``_deg``."""
     floor = registrar.cfg.prior_floor_cov()
-    unknown = np.maximum(floor, np.diag([1.0, 1.0, math.radians(1.0) ** 2]))
+    c = registrar.cfg.second_pass
+    unknown = np.maximum(floor, np.diag([c.min_sigma_m**2] * 2 + [math.radians(c.min_sigma_deg) ** 2]))
     xy_yaw = trajectory.xy_yaw
     out = []
     for f in frames:
         k = int(np.argmin(np.abs(trajectory.t_s - f.t_s)))
-        if abs(trajectory.t_s[k] - f.t_s) > 0.05:
+        if abs(trajectory.t_s[k] - f.t_s) > c.match_s:
             continue
         cov = np.asarray(trajectory.cov_xy_yaw[k], np.float64)
         cov = unknown if not np.isfinite(cov).all() else cov + floor
