@@ -59,8 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     values = [float(v) for v in args.values.split(",")]
-    profile = load_profile(PROFILE)
-    shipped = {sec: float(dict(o.split("=", 1) for o in profile.section(sec))[KEY]) for sec in ROWS}
+    shipped_cfg = load_run_configs(tuple(ROWS), [], load_profile(PROFILE)).estimators  # graph: and own sections
+    shipped = {sec: float(shipped_cfg[sec].graph.imu.gyro_noise_density_radps_rthz) for sec in ROWS}
 
     t_start = time.perf_counter()
     drive = gtsam_kitti_drive(every_n=args.every_n)

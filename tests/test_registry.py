@@ -72,7 +72,7 @@ def extra_estimator():
     )
     registry.register(spec)
     yield spec
-    registry._REGISTRY.pop(spec.name)
+    registry.unregister(spec.name)
 
 
 def test_an_estimator_registered_at_run_time_runs_like_a_shipped_one(extra_estimator):

@@ -308,3 +308,24 @@ def test_gabled_roof_height_follows_the_slope():
     n = h.normal_world[0]
     assert h.material[0] == Material.ROOF
     assert n[1] > 0.5 and n[2] > 0.5 and math.isclose(np.linalg.norm(n), 1.0, abs_tol=1e-5)
+
+
+def test_the_kernel_cache_is_dropped_when_any_source_of_the_package_changes(tmp_path):
+    """numba checks only a kernel's own file: an edit of a kernel another file's kernel calls must clear the
+    cache (geoloc.sim.raycast._drop_stale_kernel_cache)."""
+    from geoloc.sim.raycast import _drop_stale_kernel_cache
+
+    (tmp_path / "a.py").write_text("x = 1\n")
+    (tmp_path / "b.py").write_text("y = 2\n")
+    cache = tmp_path / "__pycache__"
+    cache.mkdir()
+    (cache / "b.f-1.py311.nbi").write_bytes(b"index")
+    _drop_stale_kernel_cache(tmp_path)  # no stamp yet: dropped, stamped
+    assert not list(cache.glob("*.nbi")) and (cache / "kernels.sha256").is_file()
+    (cache / "b.f-1.py311.nbi").write_bytes(b"index")
+    (cache / "b.f-1.py311.0.nbc").write_bytes(b"code")
+    _drop_stale_kernel_cache(tmp_path)  # nothing changed: kept
+    assert len(list(cache.glob("*.nb?"))) == 2
+    (tmp_path / "a.py").write_text("x = 3\n")  # another file than the cached kernel's
+    _drop_stale_kernel_cache(tmp_path)
+    assert not list(cache.glob("*.nb?"))

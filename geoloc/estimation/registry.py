@@ -31,6 +31,7 @@ __all__ = [
     "get_spec",
     "estimator_names",
     "register",
+    "unregister",
     "load_estimator_config",
     "build",
 ]
@@ -94,6 +95,11 @@ def register(spec: EstimatorSpec, replace: bool = False) -> EstimatorSpec:
         raise ValueError(f"estimator {spec.name!r} is registered twice ({_REGISTRY[spec.name]} and {spec})")
     _REGISTRY[spec.name] = spec
     return spec
+
+
+def unregister(name: str) -> None:
+    """Removes the estimator ``name`` (one added with :func:`register`)."""
+    _REGISTRY.pop(name, None)
 
 
 def _load_entry_points() -> None:

@@ -1,29 +1,12 @@
-"""The World: a town made queryable at one epoch (ray casting, ground colour and height).
-
-A :class:`World` is built from a :class:`~geoloc.sim.town.Town` for an *epoch*: ``"drive"`` (when the vehicle
-drives) or ``"aerial"`` (when the orthophoto was flown). The two epochs share the town's static layout and
-differ in everything a real orthophoto taken years apart differs in: which parking slots are taken and by which
-cars, where the moving cars are, the season (grass, crops, tree canopies; bare deciduous trees in early spring),
-faded or repainted markings, asphalt tone, and the sun (``sun_dir_world``). See docs/simulator_world.md.
-
-Representation (built for about 1.5 million rays per second on 2 cores; kernels in :mod:`geoloc.sim.raycast`):
-
-- ground: a raster of surface classes (default 0.1 m cells) covering the town and a margin; each class has a
-  height (0, or 0.15 m for sidewalks and curbs, so curb faces are vertical steps), a colour per epoch modulated
-  by procedural noise, a :class:`Material` and a lidar reflectance. Outside the raster: grass at z = 0.
-- objects: analytic primitives (convex polytopes for buildings with flat or gabled roofs, hedges and vehicles;
-  vertical cylinders for trunks; ellipsoids for canopies) in a uniform 2-D grid (default 4 m cells);
-- moving vehicles: boxes placed along their lane paths at the query time ``t_s``.
-
-Frames: everything is in the ``world`` frame (metres, x east, y north, z up, ground at z = 0).
-"""
+"""The :class:`World`: a town made queryable at one epoch (its construction, ray casts and ground queries), with
+its :class:`WorldConfig` and the :class:`RayHits` a ray cast returns; the package, :mod:`geoloc.sim.world`,
+describes the epochs and the representation."""
 
 from __future__ import annotations
 
 import math
 import zlib
-from dataclasses import dataclass, field
-from enum import IntEnum
+from dataclasses import dataclass
 from typing import ClassVar
 
 import cv2
@@ -31,159 +14,30 @@ import numpy as np
 
 from geoloc.geometry import unit_from_azimuth_elevation
 from geoloc.sim import raycast as rc
-from geoloc.sim.aerial_render import render_aerial_tiles
-from geoloc.sim.town import GroundClass, RoadGraph, Town, polyline_lengths_m, polyline_normals
-
-__all__ = [
-    "Material",
-    "EPOCHS",
-    "RayHits",
-    "WorldConfig",
-    "Vehicles",
-    "MovingVehicles",
-    "World",
-    "render_aerial_tiles",
-]
+from geoloc.sim.town import GroundClass, Town, polyline_lengths_m, polyline_normals
+from geoloc.sim.world.primitives import (
+    _CAR_KINDS,
+    _EMPTY_DYNAMIC,
+    _box_planes,
+    _car_planes,
+    _csr_cells,
+    _gabled_planes,
+    _PrimBuilder,
+)
+from geoloc.sim.world.surfaces import (
+    _AERIAL_SEASONS,
+    _CLASS_MATERIAL,
+    _CLASS_NOISE,
+    _SEASON_GROUND,
+    _SUMMER,
+    CURB_HEIGHT_M,
+    REFLECTANCE,
+    Material,
+    _canopy_colour,
+)
+from geoloc.sim.world.vehicles import _GLASS_RGB, MovingVehicles, Vehicles, _car_looks, _random_lane_walk
 
 EPOCHS = ("drive", "aerial")
-
-
-class Material(IntEnum):
-    """Material of a ray hit (``RayHits.material``, uint8). ``NONE``: no hit (sky)."""
-
-    NONE = 0
-    ROAD = 1
-    MARKING = 2
-    SIDEWALK = 3
-    CURB = 4
-    GRASS = 5
-    FIELD = 6
-    PARKING = 7
-    GRAVEL = 8
-    BUILDING_WALL = 9
-    WINDOW = 10
-    ROOF = 11
-    TREE_CANOPY = 12
-    TREE_TRUNK = 13
-    HEDGE = 14
-    VEHICLE = 15
-    VEHICLE_WINDOW = 16
-    POLE = 17
-
-
-#: Lidar reflectance per material (before noise and incidence), in [0, 1].
-REFLECTANCE = {
-    Material.NONE: 0.0,
-    Material.ROAD: 0.12,
-    Material.MARKING: 0.75,
-    Material.SIDEWALK: 0.28,
-    Material.CURB: 0.35,
-    Material.GRASS: 0.42,
-    Material.FIELD: 0.40,
-    Material.PARKING: 0.15,
-    Material.GRAVEL: 0.30,
-    Material.BUILDING_WALL: 0.45,
-    Material.WINDOW: 0.05,
-    Material.ROOF: 0.25,
-    Material.TREE_CANOPY: 0.38,
-    Material.TREE_TRUNK: 0.30,
-    Material.HEDGE: 0.36,
-    Material.VEHICLE: 0.55,
-    Material.VEHICLE_WINDOW: 0.08,
-    Material.POLE: 0.5,
-}
-
-_CLASS_MATERIAL = {
-    GroundClass.PAVING: Material.SIDEWALK,
-    GroundClass.GRASS: Material.GRASS,
-    GroundClass.DRY_GRASS: Material.GRASS,
-    GroundClass.FIELD_WHEAT: Material.FIELD,
-    GroundClass.FIELD_SOIL: Material.FIELD,
-    GroundClass.FIELD_GREEN: Material.FIELD,
-    GroundClass.FIELD_RAPESEED: Material.FIELD,
-    GroundClass.ROAD: Material.ROAD,
-    GroundClass.ROAD_PATCH: Material.ROAD,
-    GroundClass.MARKING: Material.MARKING,
-    GroundClass.SIDEWALK: Material.SIDEWALK,
-    GroundClass.CURB: Material.CURB,
-    GroundClass.PARKING: Material.PARKING,
-    GroundClass.GRAVEL: Material.GRAVEL,
-}
-_CLASS_NOISE = {  # relative brightness variation of the ground texture
-    GroundClass.PAVING: 0.1,
-    GroundClass.GRASS: 0.22,
-    GroundClass.DRY_GRASS: 0.2,
-    GroundClass.FIELD_WHEAT: 0.12,
-    GroundClass.FIELD_SOIL: 0.18,
-    GroundClass.FIELD_GREEN: 0.15,
-    GroundClass.FIELD_RAPESEED: 0.12,
-    GroundClass.ROAD: 0.12,
-    GroundClass.ROAD_PATCH: 0.08,
-    GroundClass.MARKING: 0.05,
-    GroundClass.SIDEWALK: 0.12,
-    GroundClass.CURB: 0.06,
-    GroundClass.PARKING: 0.12,
-    GroundClass.GRAVEL: 0.25,
-}
-#: Height of the raised ground classes (sidewalk and curb top), metres.
-CURB_HEIGHT_M = 0.15
-
-# Season palettes: linear RGB of ground classes; "summer" is the drive's season.
-_SUMMER = {
-    GroundClass.PAVING: (0.52, 0.50, 0.47),
-    GroundClass.GRASS: (0.20, 0.33, 0.12),
-    GroundClass.DRY_GRASS: (0.42, 0.40, 0.24),
-    GroundClass.FIELD_WHEAT: (0.58, 0.49, 0.26),
-    GroundClass.FIELD_SOIL: (0.34, 0.26, 0.18),
-    GroundClass.FIELD_GREEN: (0.22, 0.36, 0.12),
-    GroundClass.FIELD_RAPESEED: (0.33, 0.36, 0.16),
-    GroundClass.ROAD: (0.19, 0.19, 0.20),
-    GroundClass.ROAD_PATCH: (0.12, 0.12, 0.13),
-    GroundClass.MARKING: (0.82, 0.82, 0.78),
-    GroundClass.SIDEWALK: (0.47, 0.45, 0.43),
-    GroundClass.CURB: (0.62, 0.61, 0.60),
-    GroundClass.PARKING: (0.27, 0.27, 0.28),
-    GroundClass.GRAVEL: (0.42, 0.39, 0.34),
-}
-_SEASON_GROUND = {
-    "summer": {},
-    "spring": {
-        GroundClass.GRASS: (0.24, 0.42, 0.13),
-        GroundClass.FIELD_WHEAT: (0.22, 0.40, 0.13),
-        GroundClass.FIELD_RAPESEED: (0.78, 0.70, 0.12),
-        GroundClass.FIELD_GREEN: (0.28, 0.44, 0.15),
-        GroundClass.FIELD_SOIL: (0.40, 0.31, 0.21),
-    },
-    "autumn": {
-        GroundClass.GRASS: (0.27, 0.32, 0.14),
-        GroundClass.FIELD_WHEAT: (0.50, 0.44, 0.31),
-        GroundClass.FIELD_RAPESEED: (0.36, 0.28, 0.19),
-        GroundClass.FIELD_GREEN: (0.30, 0.31, 0.14),
-        GroundClass.FIELD_SOIL: (0.30, 0.23, 0.16),
-    },
-    "early_spring": {
-        GroundClass.GRASS: (0.30, 0.33, 0.18),
-        GroundClass.FIELD_WHEAT: (0.27, 0.33, 0.16),
-        GroundClass.FIELD_RAPESEED: (0.25, 0.34, 0.14),
-        GroundClass.FIELD_GREEN: (0.36, 0.30, 0.20),
-        GroundClass.FIELD_SOIL: (0.37, 0.29, 0.21),
-    },
-}
-_AERIAL_SEASONS = ("spring", "autumn", "early_spring")
-_CAR_RGB = np.array(
-    [
-        [0.85, 0.85, 0.84],  # white
-        [0.05, 0.05, 0.06],  # black
-        [0.30, 0.31, 0.33],  # dark grey
-        [0.55, 0.56, 0.58],  # silver
-        [0.10, 0.16, 0.38],  # blue
-        [0.50, 0.06, 0.05],  # red
-        [0.12, 0.22, 0.14],  # green
-        [0.60, 0.45, 0.20],  # beige
-    ]
-)
-_CAR_P = np.array([0.24, 0.2, 0.17, 0.15, 0.1, 0.07, 0.03, 0.04])
-_GLASS_RGB = (0.09, 0.11, 0.13)
 
 
 @dataclass(frozen=True, eq=False)
@@ -226,233 +80,6 @@ class WorldConfig:
     ground_res_m: float = 0.1
     grid_cell_m: float = 4.0
     margin_m: float = 60.0
-
-
-@dataclass(frozen=True, eq=False)
-class Vehicles:
-    """Parked vehicles of an epoch (oriented boxes standing on the ground).
-
-    Attributes:
-        xy_m: (V, 2) centres; yaw_rad: (V,) headings; size_m: (V, 3) length, width, height; rgb: (V, 3) paint.
-    """
-
-    xy_m: np.ndarray
-    yaw_rad: np.ndarray
-    size_m: np.ndarray
-    rgb: np.ndarray
-
-
-@dataclass(frozen=True, eq=False)
-class MovingVehicles:
-    """Vehicles driving along lane paths at constant speed.
-
-    A vehicle's arc length at time t is ``(s0_m + speed_mps * t) mod length`` along its closed path (random
-    walks over lane centrelines, closed by driving back the way it came), so it is defined for any t.
-
-    Attributes:
-        paths_m: per vehicle, (M, 2) its path polyline.
-        s0_m, speed_mps: (V,) phase and speed.
-        size_m: (V, 3) length, width, height; rgb: (V, 3) paint.
-    """
-
-    paths_m: tuple[np.ndarray, ...]
-    s0_m: np.ndarray
-    speed_mps: np.ndarray
-    size_m: np.ndarray
-    rgb: np.ndarray
-    arc_m: tuple[np.ndarray, ...] = field(init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "arc_m", tuple(polyline_lengths_m(p) for p in self.paths_m))
-
-    def poses_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (V, 2) and headings (V,) of the vehicles at time ``t_s``."""
-        xy = np.zeros((len(self.s0_m), 2))
-        yaw = np.zeros(len(self.s0_m))
-        for k, path in enumerate(self.paths_m):
-            s = self.arc_m[k]
-            length = s[-1]
-            sk = (self.s0_m[k] + self.speed_mps[k] * t_s) % length
-            i = int(np.clip(np.searchsorted(s, sk) - 1, 0, len(path) - 2))
-            d = path[i + 1] - path[i]
-            seg = max(float(np.hypot(*d)), 1e-9)
-            xy[k] = path[i] + (sk - s[i]) / seg * d
-            yaw[k] = math.atan2(d[1], d[0])
-        return xy, yaw
-
-
-class _PrimBuilder:
-    """Collects primitives into the flat arrays the kernels read."""
-
-    def __init__(self) -> None:
-        self.kind: list[int] = []
-        self.geo: list[list[float]] = []
-        self.shade: list[int] = []
-        self.material: list[int] = []
-        self.rgb: list[np.ndarray] = []
-        self.rgb2: list[np.ndarray] = []
-        self.aux: list[list[float]] = []
-        self.bbox: list[tuple[float, float, float, float, float]] = []
-        self.planes: list[np.ndarray] = []
-        self.plane_kind: list[np.ndarray] = []
-        self.plane_aux: list[np.ndarray] = []
-        self.n_planes = 0
-
-    def _add(self, kind, geo, shade, material, rgb, rgb2, aux, bbox) -> None:
-        self.kind.append(kind)
-        self.geo.append(list(geo) + [0.0] * (8 - len(geo)))
-        self.shade.append(shade)
-        self.material.append(int(material))
-        self.rgb.append(np.asarray(rgb, np.float32))
-        self.rgb2.append(np.asarray(rgb2, np.float32))
-        a = [0.0] * 8
-        for k, v in aux.items():
-            a[k] = v
-        self.aux.append(a)
-        self.bbox.append(bbox)
-
-    def poly(self, planes, kinds, paux, shade, material, rgb, rgb2, aux, bbox) -> None:
-        self._add(rc.KIND_POLY, [self.n_planes, len(planes)], shade, material, rgb, rgb2, aux, bbox)
-        self.planes.append(planes)
-        self.plane_kind.append(kinds)
-        self.plane_aux.append(paux)
-        self.n_planes += len(planes)
-
-    def cylinder(self, cx, cy, r, z0, z1, material, rgb, aux) -> None:
-        self._add(
-            rc.KIND_CYL,
-            [cx, cy, r, z0, z1],
-            rc.SHADE_PLAIN,
-            material,
-            rgb,
-            rgb,
-            aux,
-            (cx - r, cy - r, cx + r, cy + r, z1),
-        )
-
-    def ellipsoid(self, cx, cy, cz, rxy, rz, material, rgb, aux) -> None:
-        self._add(
-            rc.KIND_ELL,
-            [cx, cy, cz, rxy, rz],
-            rc.SHADE_CANOPY,
-            material,
-            rgb,
-            rgb,
-            aux,
-            (cx - rxy, cy - rxy, cx + rxy, cy + rxy, cz + rz),
-        )
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        p = len(self.kind)
-        return {
-            "kind": np.asarray(self.kind, np.int8).reshape(p),
-            "geo": np.asarray(self.geo, np.float64).reshape(p, 8),
-            "shade": np.asarray(self.shade, np.int8).reshape(p),
-            "material": np.asarray(self.material, np.uint8).reshape(p),
-            "rgb": np.asarray(self.rgb, np.float32).reshape(p, 3),
-            "rgb2": np.asarray(self.rgb2, np.float32).reshape(p, 3),
-            "aux": np.asarray(self.aux, np.float64).reshape(p, 8),
-            "bbox": np.asarray(self.bbox, np.float64).reshape(p, 5),
-            "planes": np.concatenate(self.planes).astype(np.float64) if self.planes else np.zeros((0, 4)),
-            "plane_kind": np.concatenate(self.plane_kind).astype(np.int8) if self.planes else np.zeros(0, np.int8),
-            "plane_aux": np.concatenate(self.plane_aux).astype(np.float64) if self.planes else np.zeros((0, 2)),
-        }
-
-
-def _box_planes(cx, cy, yaw, half_l, half_w, z0, z1, top_kind=rc.FACE_TOP, side_kind=rc.FACE_SIDE):
-    """Planes (6, 4), kinds (6,), wall (u0, length) (6, 2) of an oriented box; corners (4, 2)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    a = np.array([c, s])
-    b = np.array([-s, c])
-    ctr = np.array([cx, cy])
-    corners = np.array(
-        [
-            ctr - half_l * a - half_w * b,
-            ctr + half_l * a - half_w * b,
-            ctr + half_l * a + half_w * b,
-            ctr - half_l * a + half_w * b,
-        ]
-    )
-    planes, kinds, paux = [], [], []
-    for n2, h, _, ho in (
-        (a, half_l, b, half_w),
-        (-a, half_l, b, half_w),
-        (b, half_w, a, half_l),
-        (-b, half_w, a, half_l),
-    ):
-        planes.append([n2[0], n2[1], 0.0, float(n2 @ ctr) + h])
-        kinds.append(side_kind)
-        t = np.array([-n2[1], n2[0]])
-        paux.append([float(t @ ctr) - ho, 2.0 * ho])
-    planes.append([0.0, 0.0, 1.0, z1])
-    kinds.append(top_kind)
-    paux.append([0.0, 0.0])
-    planes.append([0.0, 0.0, -1.0, -z0])
-    kinds.append(rc.FACE_BOTTOM)
-    paux.append([0.0, 0.0])
-    return np.array(planes), np.array(kinds, np.int8), np.array(paux), corners
-
-
-def _gabled_planes(cx, cy, yaw, half_l, half_w, eave, ridge):
-    """A box of walls up to the ridge cut by two roof planes sloping from the ridge (along yaw) to the eaves."""
-    planes, kinds, paux, corners = _box_planes(cx, cy, yaw, half_l, half_w, 0.0, ridge)
-    keep = kinds != rc.FACE_TOP
-    planes, kinds, paux = planes[keep], kinds[keep], paux[keep]
-    c, s = math.cos(yaw), math.sin(yaw)
-    b = np.array([-s, c])
-    ctr = np.array([cx, cy])
-    rise = ridge - eave
-    roof = []
-    for sign in (1.0, -1.0):
-        n = np.array([sign * rise * b[0], sign * rise * b[1], half_w])
-        n /= np.linalg.norm(n)
-        p_eave = np.array([*(ctr + sign * half_w * b), eave])
-        roof.append([n[0], n[1], n[2], float(n @ p_eave)])
-    planes = np.vstack([planes, roof])
-    kinds = np.concatenate([kinds, [rc.FACE_TOP, rc.FACE_TOP]]).astype(np.int8)
-    paux = np.vstack([paux, [[0.0, 0.0], [0.0, 0.0]]])
-    return planes, kinds, paux, corners
-
-
-#: Plane kinds of a car's two parts: the body (4 sides, top, bottom) and the glass cabin (4 glass, top, bottom).
-_CAR_KINDS = np.array(
-    [[rc.FACE_SIDE] * 4 + [rc.FACE_TOP, rc.FACE_BOTTOM], [rc.FACE_GLASS] * 4 + [rc.FACE_TOP, rc.FACE_BOTTOM]], np.int8
-)
-
-
-def _car_planes(xy_m: np.ndarray, yaw_rad: np.ndarray, size_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Planes of cars: a body box and a glass cabin with sloped windscreens (kinds: ``_CAR_KINDS``).
-
-    Args:
-        xy_m: (V, 2) centres; yaw_rad: (V,); size_m: (V, 3) length, width, height.
-
-    Returns:
-        planes (V, 2, 6, 4) as ``n . p <= d`` rows, and the parts' top heights (V, 2).
-    """
-    n = len(yaw_rad)
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    a = np.stack([c, s], 1)
-    b = np.stack([-s, c], 1)
-    length, width, height = size_m[:, 0], size_m[:, 1], size_m[:, 2]
-    body_top = 0.55 * height
-    out = np.zeros((n, 2, 6, 4))
-
-    def box(part, ctr, hl, hw, z0, z1):
-        for k, (nv, h) in enumerate(((a, hl), (-a, hl), (b, hw), (-b, hw))):
-            out[:, part, k, :2] = nv
-            out[:, part, k, 3] = np.einsum("ij,ij->i", nv, ctr) + h
-        out[:, part, 4, 2], out[:, part, 4, 3] = 1.0, z1
-        out[:, part, 5, 2], out[:, part, 5, 3] = -1.0, -z0
-
-    box(0, xy_m, 0.5 * length, 0.5 * width, np.full(n, 0.18), body_top)
-    cab_ctr = xy_m - (0.05 * length)[:, None] * a
-    box(1, cab_ctr, 0.3 * length, 0.45 * width, body_top, height)
-    for k, sign, tilt in ((0, 1.0, math.radians(55.0)), (1, -1.0, math.radians(35.0))):  # windscreens
-        nv = np.column_stack([sign * a * math.cos(tilt), np.full(n, math.sin(tilt))])
-        base = np.column_stack([cab_ctr + (sign * 0.36 * length)[:, None] * a, body_top])
-        out[:, 1, k, :3] = nv
-        out[:, 1, k, 3] = np.einsum("ij,ij->i", nv, base)
-    return out, np.stack([body_top, height], 1)
 
 
 def _stable_seed(*parts) -> int:
@@ -994,71 +621,3 @@ class World:
             rgb,
         )
         return cls_, h, rgb
-
-
-def _csr_cells(i0: np.ndarray, i1: np.ndarray, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
-    """Cell lists of items covering inclusive cell rectangles.
-
-    Args:
-        i0, i1: (P, 2) first and last cell (column, row) of each item.
-        nx, ny: grid size.
-
-    Returns:
-        start (nx * ny + 1,) int64 and items int32: cell c (= row * nx + column) lists
-        ``items[start[c]:start[c + 1]]`` in increasing item order.
-    """
-    wx = i1[:, 0] - i0[:, 0] + 1
-    count = wx * (i1[:, 1] - i0[:, 1] + 1)
-    items_a = np.repeat(np.arange(len(i0)), count)
-    k = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)  # index within the item's cells
-    cells_a = (i0[items_a, 1] + k // wx[items_a]) * nx + i0[items_a, 0] + k % wx[items_a]
-    order = np.argsort(cells_a, kind="stable")
-    counts = np.bincount(cells_a[order], minlength=nx * ny)
-    return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), items_a[order].astype(np.int32)
-
-
-_EMPTY_DYNAMIC = (
-    np.zeros((0, 6)),
-    np.zeros((0, 4)),
-    np.zeros(0, np.int8),
-    np.zeros((0, 3), np.float32),
-    np.zeros((0, 3), np.float32),
-)
-
-
-def _car_looks(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Sizes (n, 3) and paints (n, 3) of n cars (a few vans)."""
-    van = rng.random(n) < 0.1
-    length = np.where(van, rng.uniform(5.0, 6.0, n), rng.uniform(3.9, 4.9, n))
-    width = np.where(van, rng.uniform(1.95, 2.1, n), rng.uniform(1.7, 1.9, n))
-    height = np.where(van, rng.uniform(2.0, 2.5, n), rng.uniform(1.4, 1.6, n))
-    rgb = _CAR_RGB[rng.choice(len(_CAR_RGB), size=n, p=_CAR_P)] * rng.uniform(0.9, 1.1, (n, 1))
-    return np.column_stack([length, width, height]), np.clip(rgb, 0, 1).astype(np.float32)
-
-
-def _canopy_colour(rgb: np.ndarray, season: str, conifer: bool, rng: np.random.Generator) -> np.ndarray:
-    if conifer or season == "summer":
-        return rgb
-    if season == "spring":
-        return np.clip(rgb * np.array([1.25, 1.35, 1.0]), 0, 1)
-    if season == "autumn":
-        turn = rng.uniform(0.2, 0.9)
-        return np.clip((1 - turn) * rgb + turn * np.array([0.50, 0.30, 0.08]) * rng.uniform(0.7, 1.2), 0, 1)
-    return np.array([0.30, 0.26, 0.22]) * rng.uniform(0.85, 1.15)  # bare branches in early spring
-
-
-def _random_lane_walk(roads: RoadGraph, rng: np.random.Generator, n_edges: int) -> np.ndarray:
-    """A closed path: a random walk of lane centrelines and the same walk back (right-hand traffic)."""
-    e = int(rng.integers(len(roads.edges)))
-    fwd = bool(rng.random() < 0.5)
-    steps: list[tuple[int, bool]] = []
-    for _ in range(n_edges):
-        steps.append((e, fwd))
-        node = roads.edges[e].j if fwd else roads.edges[e].i
-        nbrs = [(k, o) for k, o in roads.neighbours(node) if k != e] or roads.neighbours(node)
-        k, _ = nbrs[int(rng.integers(len(nbrs)))]
-        fwd = roads.edges[k].i == node
-        e = k
-    out = [roads.lane_centreline(k, f) for k, f in steps]
-    out += [roads.lane_centreline(k, not f) for k, f in reversed(steps)]
-    return np.vstack(out)
