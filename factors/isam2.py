@@ -61,6 +61,18 @@ class Isam2Estimator(Estimator):
 
     # ------------------------------------------------------------------ interface
 
+    def statistics(self) -> dict:
+        ut = np.asarray(self.update_times_s[1:])  # the first update holds the prior
+        return {
+            "update_ms_median": float(np.median(ut) * 1e3) if len(ut) else None,
+            "update_ms_p95": float(np.percentile(ut, 95) * 1e3) if len(ut) else None,
+            "fallbacks": [{"t_s": t, "reason": r} for t, r in self.fallbacks],
+            "rejected": len(self.rejected_t_s),
+            "resets": len(self.resets_t_s),
+            "rejected_t_s": list(self.rejected_t_s),
+            "resets_t_s": list(self.resets_t_s),
+        }
+
     def initialize(self, t0_s: float, initial: InitialState) -> None:
         self._builder = GraphBuilder(self.cfg.graph, self.T_body_imu)
         self._gate_d2 = {d: chi2_quantile(self.cfg.isam2.gate_probability, d) for d in (2, 3)}
@@ -206,7 +218,7 @@ class Isam2Estimator(Estimator):
         if m.has_yaw:
             cov = np.asarray(m.cov, np.float64)
         else:
-            cov = np.diag([1.0, 1.0, np.deg2rad(5.0) ** 2])  # yaw unknown to 5 deg when not measured
+            cov = np.diag([1.0, 1.0, np.deg2rad(self.cfg.isam2.reseed_yaw_sigma_deg) ** 2])  # yaw not measured
             cov[:2, :2] = np.asarray(m.cov)[:2, :2]
         pcfg = self.cfg.graph.prior
         info = pose_information_xy_yaw(cov, T[:3, :3], pcfg.roll_pitch_sigma_rad, pcfg.z_sigma_m)

@@ -24,12 +24,13 @@ from factors.config import (
     MeasurementFactorConfig,
     MotionFactorConfig,
 )
-from factors.runs import ESTIMATORS, MeasurementConfig, StartConfig, load_estimator_config, load_run_configs
 from geoloc.aerial.fetch import FetchConfig
 from geoloc.calibration import CalibrationConfig
 from geoloc.config import ConfigError, check_ranges, config_dir, load_config
 from geoloc.estimation.ekf import EkfConfig
+from geoloc.estimation.registry import estimator_names
 from geoloc.estimation.validate import ValidationConfig
+from geoloc.experiment import MeasurementConfig, StartConfig, load_estimator_config, load_run_configs
 from geoloc.io.dataset_config import DatasetConfig, load_dataset_config
 from geoloc.metrics import MetricsConfig
 from geoloc.model.config import ModelConfig
@@ -42,7 +43,7 @@ from geoloc.sim.route import RouteConfig
 from geoloc.sim.sensors import CameraConfig, LidarConfig, SensorConfig
 from geoloc.sim.town import STYLES, TownConfig, load_town_config
 from geoloc.sim.world import WorldConfig
-from geoloc.tracking import LostConfig, TrackingConfig, load_tracking_config
+from geoloc.tracking import LostConfig, SecondPassConfig, TrackingConfig, load_tracking_config
 from geoloc.train.data import TrainDataConfig
 from geoloc.train.samples import AugmentConfig
 from geoloc.train.trainer import OptimConfig, TrainConfig, ValConfig
@@ -265,7 +266,9 @@ BAD = [
     (ConstraintConfig, "correlation_s=0", None),
     (GraphConfig, "prior.roll_pitch_sigma_rad=-0.1", None),
     (Isam2Config, "gate_probability=0", None),
+    (Isam2Config, "reseed_yaw_sigma_deg=0", None),
     (BatchConfig, "relative_error_tol=-1e-5", None),
+    (BatchConfig, "gnc_outlier_weight=1", None),
     (Isam2EstimatorConfig, "isam2.gate_probability=1.5", None),
     (BatchEstimatorConfig, "graph.constraints.vertical_sigma_mps=-0.3", None),
     (MetricsConfig, "lost_threshold_m=0", None),
@@ -295,6 +298,8 @@ BAD = [
     (CalibrationConfig, "unmeasured_spread=1.5", None),
     (ValidationConfig, "min_measurement_share=2", None),
     (LostConfig, "nis_probability=1", None),
+    (LostConfig, "search_n_sigma=0", None),
+    (SecondPassConfig, "match_s=-0.01", None),
     (TrackingConfig, "calibration.cov_scale=0", None),
 ]
 
@@ -345,7 +350,7 @@ LOADERS = {
     "estimators/isam2.yaml": lambda rel: load_estimator_config("isam2", rel),
     "estimators/batch.yaml": lambda rel: load_estimator_config("batch", rel),
     "estimators/graph.yaml": lambda rel: load_config(GraphConfig, rel),
-    "profiles/gtsam_kitti.yaml": lambda rel: load_run_configs(ESTIMATORS, profile=str(config_dir() / rel)),
+    "profiles/gtsam_kitti.yaml": lambda rel: load_run_configs(estimator_names(), profile=str(config_dir() / rel)),
     "sim/default.yaml": lambda rel: load_simulation_config(rel),
     "sim/imu_noise.yaml": lambda rel: load_config(ImuNoiseConfig, rel),
     **{f"sim/town_{s}.yaml": (lambda rel, s=s: load_town_config(s)) for s in STYLES},
@@ -372,7 +377,7 @@ def test_shipped_yaml_loads(rel):
 def test_shipped_estimator_yaml_equals_the_code_defaults(name):
     """One source: configs/estimators/*.yaml hold exactly the schema defaults (unit tests that build configs from
     code run what `geoloc compare` runs)."""
-    from factors.runs import _schema, load_estimator_config
+    from geoloc.estimation.registry import get_spec, load_estimator_config
 
     def differences(a, b, prefix=""):
         if dataclasses.is_dataclass(a):
@@ -381,7 +386,7 @@ def test_shipped_estimator_yaml_equals_the_code_defaults(name):
         elif a != b:
             yield f"{prefix[:-1]}: yaml {a!r}, code {b!r}"
 
-    assert list(differences(load_estimator_config(name), _schema(name)())) == []
+    assert list(differences(load_estimator_config(name), get_spec(name).schema())) == []
 
 
 # ---------------------------------------------------------------- one source per value
