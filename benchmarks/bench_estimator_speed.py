@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench_sim_registration import sim_drive  # noqa: E402
 
 from geoloc.config import load_config  # noqa: E402
+from geoloc.estimation.driver import EpochDriver  # noqa: E402
 from geoloc.estimation.registry import build  # noqa: E402
 from geoloc.experiment import StartConfig, prepare_inputs  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
@@ -38,18 +39,15 @@ WINDOW = 100  # updates on each side of the step of interest
 
 
 def drive_estimator(est, inputs, n_steps: int, desc: str) -> tuple[np.ndarray, np.ndarray]:
-    """Steps ``est`` through the first ``n_steps`` measurements; returns the wall and the CPU time of each step,
-    seconds, shapes (n_steps,)."""
-    est.initialize(inputs.t0_s, inputs.initial)
-    imu = inputs.imu
-    j = int(np.searchsorted(imu.t_s, inputs.t0_s, side="left"))
+    """Steps ``est`` through the first ``n_steps`` measurements with the epoch driver (the IMU handed over before
+    each timed step); returns the wall and the CPU time of each step, seconds, shapes (n_steps,)."""
+    driver = EpochDriver(est, inputs.initial, inputs.t0_s)
+    driver.push_imu(inputs.imu)
     wall, cpu = np.zeros(n_steps), np.zeros(n_steps)
     for i, m in enumerate(tqdm(inputs.measurements[:n_steps], desc=desc, unit="step", leave=False)):
-        k = int(np.searchsorted(imu.t_s, m.t_s, side="right"))
-        est.add_imu(imu.rows(j, k))
-        j = k
+        driver.feed_imu(m.t_s)
         t, c = time.perf_counter(), time.process_time()
-        est.step(m.t_s, m)
+        driver.step(m.t_s, m)
         wall[i], cpu[i] = time.perf_counter() - t, time.process_time() - c
     return wall, cpu
 

@@ -90,6 +90,12 @@ class EpochDriver:
                                  np.concatenate([old.gyro_radps[j:], samples.gyro_radps]))  # fmt: skip
         self._imu, self._next = samples, 0
 
+    def feed_imu(self, t_s: float) -> None:
+        """Hands the estimator the pushed samples at or before ``t_s`` (:meth:`step` does it too; apart, to time a
+        step alone)."""
+        with self._guard(float(t_s)):
+            self._feed(float(t_s))
+
     def _feed(self, t_s: float) -> None:
         """Hands the estimator the pushed samples at or before ``t_s``."""
         if self._imu is None:

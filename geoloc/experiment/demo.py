@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geoloc.estimation.registry import estimator_names
+from geoloc.estimation.registry import estimator_names, get_spec
 from geoloc.experiment.closed_loop import run_closed_loop
 from geoloc.experiment.configs import load_run_configs
 from geoloc.experiment.drive_run import DriveRun, write_drive_run
@@ -96,7 +96,10 @@ def draw_on_aerial(drive, tiles, runs, path: Path, max_px: int = 1400) -> Path:
     crop = tiles.crop_local(LocalFrame(drive.anchor), float(cx), float(cy), math.pi / 2, mpp, n)  # north up
     half = n * mpp / 2
     extent = (cx - half, cx + half, cy - half, cy + half)
-    shown = [r.trajectory for r in runs if r.label != "imu_only"]
+    # rows of estimators that take no measurements (IMU-only dead reckoning: kilometres off, off the picture)
+    specs = [get_spec(n) for n in estimator_names()]
+    dead_reckoning = {label for spec in specs if not spec.takes_measurements for label, _ in spec.rows}
+    shown = [r.trajectory for r in runs if r.label not in dead_reckoning]
     return plot_on_aerial(crop.image, extent, drive.ground_truth, shown, path, title=drive.name)
 
 
@@ -144,7 +147,7 @@ def run_demo(
                "duration_s": duration_s, "model_info": info, "registration": "loop"}  # fmt: skip
     result = write_drive_run(out, DriveRun(drive, "loop", res.inputs, res.runs, context, res), "comparison.json")
     draw_on_aerial(drive, tiles, res.runs, out / "aerial.png")
-    loop = res.loops.get("isam2") or next(iter(res.loops.values()))
+    loop = res.loops.get(cfg.tracking.source_loop) or next(iter(res.loops.values()))
     accepted = [r for r in loop.records if r.status == "accepted"]
     if accepted:
         registrar = FrameRegistrar(model, model.cfg, drive, tiles, cfg.tracking)
