@@ -168,9 +168,9 @@ class BatchSmoother(Estimator):
         if motion is not None:
             self._motions.append((self._pending.anchor, len(self._t_s) - 1, motion))
         if self._ekf is not None:
-            self._guess.append(_snap_to_state(predicted, self._ekf.step(t_s, measurement)))
+            self._guess.append(_snap_to_state(predicted, self._ekf.step(t_s, measurement), self._builder.z_ref_m))
         else:
-            self._guess.append(_snap(predicted, measurement))
+            self._guess.append(_snap(predicted, measurement, self._builder.z_ref_m))
         self.result = None
         return self._causal[-1]
 
@@ -360,17 +360,34 @@ class BatchSmoother(Estimator):
         return sum(m is not None for m in self._measurements)
 
 
-def _snap_to_state(predicted: NavEstimate, state: StateEstimate) -> NavEstimate:
-    """The initial value at an epoch: the prediction moved to a planar state (x, y, yaw, horizontal velocity)."""
+def _level(T_world_body: np.ndarray, velocity_world_mps: np.ndarray, z_ref_m: float):
+    """The start's height at the height prior's reference and no vertical velocity.
+
+    Nothing planar observes them (the measurements, the EKF), so the prediction chained from epoch to epoch
+    integrates the IMU's vertical error twice: over a 1,000 s drive its height drifts by far more than the height
+    prior's sigma, and LM spent 58 of its 62 iterations on 10,001 poses pulling the vertical channel back (3 with
+    the levelled start, the same solution; benchmarks/bench_estimator_speed.py)."""
+    T = np.array(T_world_body, np.float64)
+    v = np.array(velocity_world_mps, np.float64)
+    T[2, 3], v[2] = z_ref_m, 0.0
+    return T, v
+
+
+def _snap_to_state(predicted: NavEstimate, state: StateEstimate, z_ref_m: float) -> NavEstimate:
+    """The initial value at an epoch: the prediction moved to a planar state (x, y, yaw, horizontal velocity),
+    levelled (:func:`_level`)."""
     T = with_xy_yaw(predicted.pose_world_body.matrix(), *state.xy_yaw)
     v = np.asarray(predicted.velocity_world_mps, np.float64).copy()
     v[:2] = state.velocity_world_mps[:2]
+    T, v = _level(T, v, z_ref_m)
     return NavEstimate(predicted.t_s, gtsam.Pose3(T), v, predicted.bias)
 
 
-def _snap(predicted: NavEstimate, measurement: PoseMeasurement | None) -> NavEstimate:
-    """The initial value at an epoch: the prediction, moved to the measured position (and yaw when measured)."""
-    if measurement is None:
-        return predicted
-    T = with_xy_yaw(predicted.pose_world_body.matrix(), *measurement.xy_m, measurement.yaw_rad)
-    return NavEstimate(predicted.t_s, gtsam.Pose3(T), predicted.velocity_world_mps, predicted.bias)
+def _snap(predicted: NavEstimate, measurement: PoseMeasurement | None, z_ref_m: float) -> NavEstimate:
+    """The initial value at an epoch: the prediction, moved to the measured position (and yaw when measured),
+    levelled (:func:`_level`)."""
+    T = predicted.pose_world_body.matrix()
+    if measurement is not None:
+        T = with_xy_yaw(T, *measurement.xy_m, measurement.yaw_rad)
+    T, v = _level(T, predicted.velocity_world_mps, z_ref_m)
+    return NavEstimate(predicted.t_s, gtsam.Pose3(T), v, predicted.bias)

@@ -83,13 +83,14 @@ def test_nonholonomic_constraint_reduces_the_lateral_error(form, passes):
     assert lat_nhc < evaluate_trajectory(without, case.ground_truth).lateral_rmse_m
 
 
-def test_relinearize_pass_reanchors_the_measurements_unmeasured_height():
-    """The measurement factors take z, roll and pitch from the initial guess, whose IMU-integrated height drifts
-    by metres over minutes; through a pitched pose that leaks into x and y. One pass rebuilt around the solution
-    removes it (measured, seed 11, 300 s, the shipped graph: 0.160 m mean APE without it, 0.059 m with it)."""
+def test_the_levelled_start_keeps_the_measurements_unmeasured_height_from_leaking():
+    """The measurement factors take z, roll and pitch from the initial guess. An IMU-chained guess drifted by
+    metres in height over minutes, and through a pitched pose that leaked into x and y (seed 11, 300 s, the
+    shipped graph: 0.160 m mean APE without a relinearize pass, 0.059 m with one). The start is levelled at the
+    height prior's reference now, so the pass rebuilt around the solution changes nothing."""
     case = sim_case(duration_s=300.0, seed=11)
     ape = {}
     for passes in (0, 1):
         cfg = BatchEstimatorConfig(batch=BatchConfig(covariance=False, relinearize_passes=passes))
         ape[passes] = evaluate_trajectory(run_batch(case, cfg)[1], case.ground_truth).ape_mean_m
-    assert ape[1] < 0.1 < ape[0]
+    assert ape[0] < 0.1 and abs(ape[0] - ape[1]) < 0.005, ape
