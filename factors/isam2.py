@@ -260,7 +260,8 @@ class Isam2Estimator(Estimator):
     def _update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, stamps: dict[int, float]) -> None:
         import time
 
-        t0, c0 = time.perf_counter(), time.process_time()
+        c0 = time.process_time()  # outside the wall clock's bracket: the CPU clock is read from the kernel
+        t0 = time.perf_counter()
         self._smoother.update(graph, values, stamps)
         for _ in range(self.cfg.isam2.extra_updates):
             self._smoother.update()
