@@ -25,7 +25,7 @@ from factors.graph import GraphBuilder, NavEstimate, X, insert_state, state_from
 from factors.imu import ImuBuffer
 from geoloc.estimation.gating import mahalanobis2
 from geoloc.estimation.interface import Estimator, InitialState, PendingMotion, StateEstimate, Trajectory
-from geoloc.estimation.registry import get_spec
+from geoloc.estimation.registry import build, get_spec
 from geoloc.geometry import with_xy_yaw
 from geoloc.types import ImuSamples, PoseMeasurement, RelativeMotion
 
@@ -90,7 +90,7 @@ class BatchSmoother(Estimator):
     ):
         self.cfg = cfg or BatchEstimatorConfig()
         self.T_body_imu = T_body_imu
-        self.initializer = initializer or (lambda: get_spec("ekf").build(get_spec("ekf").schema(), T_body_imu, {}))
+        self.initializer = initializer or (lambda: build("ekf", get_spec("ekf").schema(), T_body_imu))
         self.result: BatchResult | None = None
         self.downweighted_t_s: list[float] = []  # measurements the robust kernel down-weights at the solution
         if self.cfg.batch.optimizer not in OPTIMIZERS:

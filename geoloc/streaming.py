@@ -147,8 +147,7 @@ class StreamingTracker:
         """
         t0 = time.perf_counter()
         t = float(frame.t_s)
-        if not t > self._driver.t_s:
-            raise ValueError(f"epoch t={t:.6f} s: not after the last epoch (t={self._driver.t_s:.6f} s)")
+        self._driver.require_after(t)
         pred = self._driver.predict(t)
         self._check_lost(t, pred)
         prior_cov = np.array(pred.cov_xy_yaw, np.float64) + self._floor

@@ -110,6 +110,12 @@ class EpochDriver:
 
     # ------------------------------------------------------------------ epochs
 
+    def require_after(self, t_s: float) -> None:
+        """Raises ValueError unless ``t_s`` is after the last epoch (a caller that works on an epoch before
+        stepping it checks first)."""
+        if not float(t_s) > self.t_s:
+            raise ValueError(f"epoch t={float(t_s):.6f} s: not after the last epoch (t={self.t_s:.6f} s)")
+
     def predict(self, t_s: float) -> StateEstimate:
         """The estimator's IMU prediction at ``t_s`` (the IMU up to it handed over first)."""
         t_s = float(t_s)
@@ -135,8 +141,7 @@ class EpochDriver:
             EstimationError: the estimator failed or gave a non-finite pose.
         """
         t_s = float(t_s)
-        if not t_s > self.t_s:
-            raise ValueError(f"epoch t={t_s:.6f} s: not after the last epoch (t={self.t_s:.6f} s)")
+        self.require_after(t_s)
         with self._guard(t_s):
             self._feed(t_s)
             state = self.estimator.step(t_s, measurement)

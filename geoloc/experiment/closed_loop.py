@@ -33,7 +33,7 @@ from geoloc.aerial import TileSource
 from geoloc.estimation.registry import estimator_names, get_spec
 from geoloc.experiment.configs import RunConfigs
 from geoloc.experiment.inputs import RunInputs, prepare_inputs
-from geoloc.experiment.runs import EstimatorRun, build_estimator, evaluate_rows, run_named
+from geoloc.experiment.runs import EstimatorRun, build_estimator, estimator_rows, evaluate_rows, run_named
 from geoloc.io.atomic import write_text_atomic
 from geoloc.io.generic_csv import write_measurements_csv
 from geoloc.io.odometry_csv import write_motions_csv
@@ -72,11 +72,11 @@ def _smooths_a_loop(name: str) -> bool:
 def closed_loop_rows(names: Sequence[str] | None = None, second_pass: bool = True) -> tuple[str, ...]:
     """The rows :func:`run_closed_loop` gives for the estimators ``names`` (default: every registered one), in
     table order (``imu_only, ekf, isam2_online, isam2_smoothed, batch, batch_2nd_pass``)."""
-    names = [n for n in estimator_names() if names is None or n in names]
-    rows = [label for n in names for label, _ in get_spec(n).rows]
-    if second_pass:
-        rows += [label + SECOND_PASS_SUFFIX for n in names if _smooths_a_loop(n) for label, _ in get_spec(n).rows]
-    return tuple(rows)
+    rows = estimator_rows(names)
+    if not second_pass:
+        return rows
+    smoothers = [n for n in estimator_names() if _smooths_a_loop(n) and (names is None or n in names)]
+    return rows + tuple(r + SECOND_PASS_SUFFIX for r in estimator_rows(smoothers))
 
 
 @dataclass(frozen=True, eq=False)

@@ -39,11 +39,15 @@ __all__ = [
 COMMON_SECTIONS = ("start", "metrics", "measurements", "validation", "tracking")
 
 
+def _shared_sections(names: Sequence[str]) -> tuple[str, ...]:
+    """The shared config sections (``graph``) of the estimators ``names``, each once."""
+    return tuple(dict.fromkeys(s for n in names for s in get_spec(n).shared_sections))
+
+
 def profile_sections() -> tuple[str, ...]:
     """The sections a profile may have: :data:`COMMON_SECTIONS`, the estimators' shared sections, the estimators."""
     names = estimator_names()
-    shared = tuple(dict.fromkeys(s for n in names for s in get_spec(n).shared_sections))
-    return (*COMMON_SECTIONS, *shared, *names)
+    return (*COMMON_SECTIONS, *_shared_sections(names), *names)
 
 
 @dataclass
@@ -293,7 +297,7 @@ def route_overrides(overrides: Sequence[str], names: Sequence[str], default: str
         ValueError: an override that fits no prefix (``compare``).
     """
     common = COMMON_SECTIONS
-    shared = tuple(dict.fromkeys(s for n in names for s in get_spec(n).shared_sections)) if default is None else ()
+    shared = _shared_sections(names) if default is None else ()
     prefixes = common if default is not None else (*common, *names, *shared)
     out: dict[str, list[str]] = {p: [] for p in (*common, *names, *shared)}
     for item in overrides:

@@ -24,6 +24,7 @@ from geoloc.experiment.closed_loop import run_closed_loop
 from geoloc.experiment.configs import load_run_configs
 from geoloc.experiment.drive_run import DriveRun, write_drive_run
 from geoloc.experiment.report import format_table
+from geoloc.experiment.runs import estimator_rows
 from geoloc.tracking import FrameRegistrar
 
 __all__ = ["DEMO_SEED", "run_demo", "draw_registration"]
@@ -97,8 +98,7 @@ def draw_on_aerial(drive, tiles, runs, path: Path, max_px: int = 1400) -> Path:
     half = n * mpp / 2
     extent = (cx - half, cx + half, cy - half, cy + half)
     # rows of estimators that take no measurements (IMU-only dead reckoning: kilometres off, off the picture)
-    specs = [get_spec(n) for n in estimator_names()]
-    dead_reckoning = {label for spec in specs if not spec.takes_measurements for label, _ in spec.rows}
+    dead_reckoning = set(estimator_rows([n for n in estimator_names() if not get_spec(n).takes_measurements]))
     shown = [r.trajectory for r in runs if r.label not in dead_reckoning]
     return plot_on_aerial(crop.image, extent, drive.ground_truth, shown, path, title=drive.name)
 

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 from geoloc.estimation.interface import Estimator, Trajectory, run_estimator
-from geoloc.estimation.registry import get_spec
+from geoloc.estimation.registry import estimator_names, get_spec
 from geoloc.experiment.configs import RunConfigs
 from geoloc.experiment.inputs import RunInputs, prepare_inputs
 from geoloc.metrics import MetricsConfig, TrajectoryMetrics, evaluate_trajectory
@@ -150,6 +150,4 @@ def run_configs(
 
 def estimator_rows(names: Sequence[str] | None = None) -> tuple[str, ...]:
     """The comparison rows of the estimators ``names`` (default: every registered one), in table order."""
-    from geoloc.estimation.registry import estimator_names
-
     return tuple(label for n in estimator_names() if names is None or n in names for label, _ in get_spec(n).rows)
