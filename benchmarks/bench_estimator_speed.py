@@ -6,12 +6,17 @@
   wall time and in the process's CPU time. The pass/fail verdict is on CPU time: on the shared 2-core machine
   other jobs preempt the benchmark and inflate the wall-time p95 at random; the CPU time of a step is the
   estimator's own cost. The load average is recorded with the result.
-- Batch (configs/estimators/batch.yaml): LM time for 10,000 poses, and the marginal covariances separately.
+- Batch (configs/estimators/batch.yaml): the whole work of smoothing 10,001 poses (stepping: IMU preintegration and
+  the gated EKF that gives the start; then the graphs, LM and the marginal covariances), against the peer built
+  here in the same run: plain GTSAM Levenberg-Marquardt on the same IMU and measurement factors from the same start
+  (batch's initial values, handed over untimed), the IMU preintegrated sample by sample as GTSAM's examples do.
+  Target (issue 23): batch's whole work at most 2x the peer's (its factors built and LM). Both solutions are
+  compared with the ground truth (mean APE).
 - EKF (configs/estimators/ekf.yaml): updates (``step`` with a measurement) per second.
 
     python benchmarks/bench_estimator_speed.py [--out ...] [--steps 10100]
 
-Exits 1 when iSAM2's cost is not bounded.
+Exits 1 when iSAM2's cost is not bounded or batch misses the 2x target.
 """
 
 from __future__ import annotations
@@ -22,20 +27,29 @@ import sys
 import time
 from pathlib import Path
 
+import gtsam
 import numpy as np
+from gtsam.symbol_shorthand import B, V, X
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _machine import cpu_name  # noqa: E402
 from bench_sim_registration import sim_drive  # noqa: E402
 
+from factors.graph import GraphBuilder  # noqa: E402
+from factors.imu import preintegration_params  # noqa: E402
+from factors.registration import pose_measurement_factor  # noqa: E402
 from geoloc.config import load_config  # noqa: E402
 from geoloc.estimation.driver import EpochDriver  # noqa: E402
+from geoloc.estimation.interface import Trajectory  # noqa: E402
 from geoloc.estimation.registry import build  # noqa: E402
 from geoloc.experiment import StartConfig, prepare_inputs  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
+from geoloc.metrics import evaluate_trajectory  # noqa: E402
 
 WINDOW = 100  # updates on each side of the step of interest
+BATCH_TARGET_RATIO = 2.0  # batch's whole work over the plain-GTSAM peer's, at most
 
 
 def drive_estimator(est, inputs, n_steps: int, desc: str) -> tuple[np.ndarray, np.ndarray]:
@@ -50,6 +64,58 @@ def drive_estimator(est, inputs, n_steps: int, desc: str) -> tuple[np.ndarray, n
         driver.step(m.t_s, m)
         wall[i], cpu[i] = time.perf_counter() - t, time.process_time() - c
     return wall, cpu
+
+
+def plain_gtsam_lm(batch, inputs, n_epochs: int) -> tuple[dict, Trajectory]:
+    """The peer: GTSAM's Levenberg-Marquardt on the IMU and measurement factors of ``n_epochs`` epochs, from
+    batch's start.
+
+    What a user of plain GTSAM writes: a ``CombinedImuFactor`` between consecutive epochs, each sample's reading
+    held until the next (``integrateMeasurement`` per sample, as GTSAM's ImuFactorsExample), the same measurement
+    factors (factors.registration, the config's kernel) and the same epoch-0 priors; no height, attitude or
+    non-holonomic constraint, a single pass, no marginals. Timed: building the factors and LM.
+
+    Returns:
+        (timings, iterations and errors; the solution's poses, zero covariances).
+    """
+    cfg = batch.cfg
+    start = batch.initial_values()  # handed over, not timed
+    t_epochs = np.array([inputs.t0_s] + [m.t_s for m in inputs.measurements[:n_epochs]])
+    t0 = time.perf_counter()
+    params = preintegration_params(cfg.graph.imu)
+    graph, _, _ = GraphBuilder(cfg.graph).initial(inputs.t0_s, inputs.initial)
+    t_imu, acc, gyr = inputs.imu.t_s, inputs.imu.accel_mps2, inputs.imu.gyro_radps
+    i = max(int(np.searchsorted(t_imu, t_epochs[0], side="right")) - 1, 0)  # the sample held at the cursor
+    zero_bias = gtsam.imuBias.ConstantBias()
+    for k in range(1, n_epochs + 1):
+        pim = gtsam.PreintegratedCombinedMeasurements(params, zero_bias)
+        cursor = t_epochs[k - 1]
+        while cursor < t_epochs[k]:
+            while i + 1 < len(t_imu) and t_imu[i + 1] <= cursor:
+                i += 1
+            t_next = min(t_imu[i + 1], t_epochs[k]) if i + 1 < len(t_imu) else t_epochs[k]
+            pim.integrateMeasurement(acc[i], gyr[i], t_next - cursor)
+            cursor = t_next
+        graph.add(gtsam.CombinedImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k), pim))
+        m = inputs.measurements[k - 1]
+        graph.add(pose_measurement_factor(X(k), m, start.atPose3(X(k)).z(), cfg.graph.measurement))
+    t1 = time.perf_counter()
+    lm = gtsam.LevenbergMarquardtParams()
+    lm.setMaxIterations(cfg.batch.max_iterations)
+    lm.setRelativeErrorTol(cfg.batch.relative_error_tol)
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, start, lm)
+    values = optimizer.optimize()
+    t2 = time.perf_counter()
+    T = np.stack([values.atPose3(X(k)).matrix() for k in range(n_epochs + 1)])
+    result = {
+        "whole_s": t2 - t0,
+        "build_s": t1 - t0,
+        "optimize_s": t2 - t1,
+        "lm_iterations": int(optimizer.iterations()),
+        "initial_error": float(graph.error(start)),
+        "final_error": float(graph.error(values)),
+    }
+    return result, Trajectory(t_epochs, T, np.zeros((len(T), 3, 3)), "plain_gtsam_lm")
 
 
 def percentiles_ms(x: np.ndarray, at: int) -> dict:
@@ -110,7 +176,16 @@ def main(argv: list[str] | None = None) -> int:
         "covariance_s": r.covariance_s,
         "lm_iterations": r.iterations,
         "lm_iterations_per_pass": list(r.iterations_per_pass),
+        "ape_mean_m": evaluate_trajectory(r.trajectory, drive.ground_truth).ape_mean_m,
     }
+    peer, peer_trajectory = plain_gtsam_lm(batch, inputs, n_batch)
+    peer["ape_mean_m"] = evaluate_trajectory(peer_trajectory, drive.ground_truth).ape_mean_m
+    result["plain_gtsam_lm"] = peer
+    ratio_batch = result["batch"]["whole_s"] / peer["whole_s"]
+    result["batch"]["whole_over_plain_gtsam_lm"] = ratio_batch
+    result["batch"]["target_ratio"] = BATCH_TARGET_RATIO
+    result["batch"]["pass"] = bool(ratio_batch <= BATCH_TARGET_RATIO)
+    result["cpu"] = cpu_name()
 
     ekf = build("ekf")
     ekf_s, _ = drive_estimator(ekf, inputs, args.steps, "ekf")
@@ -135,9 +210,17 @@ def main(argv: list[str] | None = None) -> int:
         f"{b['smooth_s']:.2f} s (graphs {b['build_s']:.2f} s, LM {b['optimize_s']:.2f} s in {b['lm_iterations']} "
         f"iterations over {len(b['lm_iterations_per_pass'])} passes, marginals {b['covariance_s']:.2f} s)"
     )
+    print(
+        f"plain GTSAM LM (peer), same IMU and measurement factors, same start: whole {peer['whole_s']:.2f} s = "
+        f"factors {peer['build_s']:.2f} s + LM {peer['optimize_s']:.2f} s in {peer['lm_iterations']} iterations"
+    )
+    print(
+        f"batch / peer: {ratio_batch:.2f} -> {'PASS' if b['pass'] else 'FAIL'} (<= {BATCH_TARGET_RATIO}); mean APE "
+        f"batch {b['ape_mean_m']:.4f} m, peer {peer['ape_mean_m']:.4f} m ({result['cpu']})"
+    )
     print(f"EKF: {result['ekf']['updates_per_s']:.0f} updates/s")
     write_json_atomic(args.out, result)
-    return 0 if res_isam2["bounded"] else 1
+    return 0 if res_isam2["bounded"] and b["pass"] else 1
 
 
 if __name__ == "__main__":

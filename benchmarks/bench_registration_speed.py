@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import platform
 import resource
 import sys
 import time
@@ -26,6 +25,8 @@ import torch
 import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from _machine import cpu_name  # noqa: E402
 
 from geoloc.aerial import TileSource  # noqa: E402
 from geoloc.geo import LocalFrame  # noqa: E402
@@ -48,16 +49,6 @@ from geoloc.model.registration import (  # noqa: E402
 from geoloc.train.data import TownSpec, TrainDataConfig, generate_towns  # noqa: E402
 
 TARGET_FPS = 5.0
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def time_frames(model, drive, tiles, n_frames: int) -> dict:
@@ -182,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     train = training_speed(work, root.name, args.train_steps)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
-    print(f"machine: {_cpu_name()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}")
+    print(f"machine: {cpu_name()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}")
     print(f"registration of {e2e['frames']} frames of {root.name}, end to end (geoloc register's loop): "
           f"{fps:.2f} frames/s (target {TARGET_FPS}), {e2e['wall_s']:.1f} s; peak memory {peak_mb:.0f} MB")  # fmt: skip
     print("the same work, part by part:")
@@ -197,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{k}: {'PASS' if v else 'FAIL'}")
     out = {
         "benchmark": "bench_registration_speed",
-        "machine": {"cpu": _cpu_name(), "torch_threads": torch.get_num_threads(), "torch": torch.__version__},
+        "machine": {"cpu": cpu_name(), "torch_threads": torch.get_num_threads(), "torch": torch.__version__},
         "drive": root.name,
         "frames": args.frames,
         "model": args.model or str(default_model_path().relative_to(Path(__file__).resolve().parents[1])),

@@ -194,7 +194,7 @@ class BatchSmoother(Estimator):
         measurement factors, every other factor a known inlier; the measurements it ends up rejecting (weight
         below 1/2) are left out of the later passes, which run LM with the configured kernel.
         """
-        values = initial_values if initial_values is not None else self._initial_values()
+        values = initial_values if initial_values is not None else self.initial_values()
         passes = 1 + self.cfg.batch.relinearize_passes
         t_opt = t_build = 0.0
         per_pass: list[int] = []
@@ -315,7 +315,8 @@ class BatchSmoother(Estimator):
         self._gnc_outliers = {k for i, k in meas_idx.items() if weights[i] < self.cfg.batch.gnc_outlier_weight}
         return result, -1
 
-    def _initial_values(self) -> gtsam.Values:
+    def initial_values(self) -> gtsam.Values:
+        """The start LM begins from (``batch.initialization``): X(k), V(k), B(k) of every epoch stepped so far."""
         values = gtsam.Values()
         for k, state in enumerate(self._guess):
             insert_state(values, k, state)
