@@ -20,6 +20,8 @@ Documented choice (docs/estimators.md):
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import gtsam
 import numpy as np
 
@@ -32,11 +34,20 @@ __all__ = ["height_prior", "attitude_prior", "nonholonomic_prior", "nonholonomic
 LOOSE_SIGMA = 1e3
 
 
+_UP = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
+
+
+@lru_cache(maxsize=32)
+def _diagonal(sigmas: tuple[float, ...]) -> gtsam.noiseModel.Diagonal:
+    """One noise model per sigmas, shared by the factors of every epoch (GTSAM's models are immutable)."""
+    return diagonal_sigmas(sigmas)
+
+
 def height_prior(key: int, z_ref_m: float, cfg: ConstraintConfig) -> gtsam.GPSFactor | None:
     """Height near ``z_ref_m`` (sigma ``cfg.z_sigma_m``), or None when disabled."""
     if cfg.z_sigma_m <= 0:
         return None
-    model = diagonal_sigmas([LOOSE_SIGMA, LOOSE_SIGMA, cfg.z_sigma_m])
+    model = _diagonal((LOOSE_SIGMA, LOOSE_SIGMA, float(cfg.z_sigma_m)))
     return gtsam.GPSFactor(key, np.array([0.0, 0.0, z_ref_m]), model)
 
 
@@ -44,8 +55,7 @@ def attitude_prior(key: int, cfg: ConstraintConfig) -> gtsam.AttitudeFactorPose3
     """Body z axis near world up (sigma ``cfg.roll_pitch_sigma_rad``), or None when disabled."""
     if cfg.roll_pitch_sigma_rad <= 0:
         return None
-    up = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
-    return gtsam.AttitudeFactorPose3(key, up, diagonal_sigmas([cfg.roll_pitch_sigma_rad] * 2), up)
+    return gtsam.AttitudeFactorPose3(key, _UP, _diagonal((float(cfg.roll_pitch_sigma_rad),) * 2), _UP)
 
 
 def nonholonomic_prior(velocity_key: int, R_world_body: np.ndarray, cfg: ConstraintConfig) -> gtsam.PriorFactorVector:

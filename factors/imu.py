@@ -99,18 +99,27 @@ class ImuBuffer:
             if len(self._t) == 0:
                 raise ValueError(f"no IMU sample to integrate from t={cursor:.6f} s to t={t_s:.6f} s")
             held = (cursor, self._acc[0], self._gyr[0])
-        for i in range(k):
-            ti, acc, gyr = self._t[i], self._acc[i], self._gyr[i]
-            dt = ti - cursor
-            if dt > 0.0:
-                if dt > self.max_gap_s and consume:
-                    log.warning("IMU gap of %.3f s before t=%.6f s: bridged by interpolation", dt, ti)
-                w = 0.5 * (cursor + ti) - held[0]
-                span = ti - held[0]
-                a = w / span if span > 0 else 1.0
-                pim.integrateMeasurement((1 - a) * held[1] + a * acc, (1 - a) * held[2] + a * gyr, dt)
-                cursor = ti
-            held = (ti, acc, gyr)
+        f = int(np.searchsorted(self._t[:k], cursor, side="right"))  # samples up to the cursor are only held
+        if f > 0:
+            held = (self._t[f - 1], self._acc[f - 1], self._gyr[f - 1])
+        if k > f:  # one piece per sample, from the cursor or the previous sample, all at once
+            t = self._t[f:k]
+            t_from = np.concatenate([[cursor], t[:-1]])
+            t_held = np.concatenate([[held[0]], t[:-1]])
+            dt = t - t_from
+            span = t - t_held
+            a = np.ones_like(span)
+            np.divide(0.5 * (t_from + t) - t_held, span, out=a, where=span > 0)
+            b = 1 - a
+            acc = b[:, None] * np.concatenate([held[1][None], self._acc[f : k - 1]]) + a[:, None] * self._acc[f:k]
+            gyr = b[:, None] * np.concatenate([held[2][None], self._gyr[f : k - 1]]) + a[:, None] * self._gyr[f:k]
+            if consume:
+                for g in np.flatnonzero(dt > self.max_gap_s):
+                    log.warning("IMU gap of %.3f s before t=%.6f s: bridged by interpolation", dt[g], t[g])
+            for acc_i, gyr_i, dt_i in zip(acc, gyr, dt, strict=True):
+                pim.integrateMeasurement(acc_i, gyr_i, dt_i)
+            cursor = float(t[-1])
+            held = (t[-1], self._acc[k - 1], self._gyr[k - 1])
         dt = t_s - cursor
         if dt > 0.0:
             if dt > self.max_gap_s and consume:

@@ -24,6 +24,8 @@ __all__ = [
 
 #: rows of the world-aligned tangent error [rot_x, rot_y, rot_z, x, y, z] that hold (x, y, yaw)
 XY_YAW_ROWS = (3, 4, 2)
+_XY_YAW_LIST = list(XY_YAW_ROWS)
+_XY_YAW_BLOCK = np.ix_(_XY_YAW_LIST, _XY_YAW_LIST)
 
 ROBUST_KERNELS = ("none", "huber", "cauchy")
 
@@ -74,8 +76,7 @@ def pose_information_xy_yaw(
         ``A^T L_world A``, shape (6, 6), symmetric positive definite.
     """
     L_world = np.zeros((6, 6))
-    idx = np.array(XY_YAW_ROWS)
-    L_world[np.ix_(idx, idx)] = np.linalg.inv(np.asarray(cov_xy_yaw, np.float64))
+    L_world[_XY_YAW_BLOCK] = np.linalg.inv(np.asarray(cov_xy_yaw, np.float64))
     L_world[0, 0] = L_world[1, 1] = 1.0 / roll_pitch_sigma_rad**2
     L_world[5, 5] = 1.0 / z_sigma_m**2
     A = world_to_tangent(R_world_body)
@@ -90,6 +91,6 @@ def xy_yaw_cov_of_pose_cov(cov_pose: np.ndarray, R_world_body: np.ndarray) -> np
         cov_pose: marginal covariance of a Pose3 in its tangent space [omega, v] (GTSAM order), shape (6, 6).
         R_world_body: the pose's rotation, shape (3, 3).
     """
-    J = world_to_tangent(R_world_body)[list(XY_YAW_ROWS), :]
+    J = world_to_tangent(R_world_body)[_XY_YAW_LIST, :]
     C = J @ np.asarray(cov_pose) @ J.T
     return 0.5 * (C + C.T)

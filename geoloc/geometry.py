@@ -97,6 +97,8 @@ def rot_y(angle_rad: float | np.ndarray) -> np.ndarray:
 def rot_z(angle_rad: float | np.ndarray) -> np.ndarray:
     """Rotation about z by ``angle_rad`` (right-handed, counter-clockwise seen from above), shape (..., 3, 3)."""
     c, s = np.cos(angle_rad), np.sin(angle_rad)
+    if isinstance(angle_rad, float):  # one angle (hot in the estimators): the same values without the stacking
+        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     o, z = np.ones_like(c), np.zeros_like(c)
     return np.stack([c, -s, z, s, c, z, z, z, o], axis=-1).reshape(np.shape(c) + (3, 3))
 
@@ -141,6 +143,9 @@ def se2_from_xy_yaw(x_m, y_m, yaw_rad) -> np.ndarray:
 
 def T_from_xy_yaw(x_m, y_m, yaw_rad, z_m=0.0) -> np.ndarray:
     """SE(3) transforms with zero roll and pitch from x, y, yaw (and z), shape (..., 4, 4)."""
+    if all(isinstance(v, float) for v in (x_m, y_m, yaw_rad, z_m)):  # one pose: the same values, fewer calls
+        c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+        return np.array([[c, -s, 0.0, x_m], [s, c, 0.0, y_m], [0.0, 0.0, 1.0, z_m], [0.0, 0.0, 0.0, 1.0]])
     x_m, y_m, yaw_rad, z_m = np.broadcast_arrays(*(np.asarray(v, float) for v in (x_m, y_m, yaw_rad, z_m)))
     return make_T(rot_z(yaw_rad), np.stack([x_m, y_m, z_m], axis=-1))
 
