@@ -240,7 +240,8 @@ class BatchConfig:
         relinearize_passes: rebuild the factors that are frozen where they are made around the solution and
             solve again this many times: the measurement factors' unmeasured height and attitude (taken from the
             initial guess, whose IMU-integrated height drifts; through a pitched pose that leaks into x and y) and
-            the ``velocity`` form's non-holonomic directions.
+            the ``velocity`` form's non-holonomic directions. 0 by default: from the levelled start a pass changes
+            the solution by under 1 mm (10,001 poses); the ``velocity`` form wants 1.
         initialization: where LM starts: ``gated_ekf`` (the IMU prediction moved to the state of an EKF run
             alongside, whose chi-square gate keeps outliers out of the start: docs/estimators.md), or
             ``measurements`` (the IMU prediction moved to every measurement, outliers included).
@@ -260,7 +261,7 @@ class BatchConfig:
     max_iterations: int = 100
     relative_error_tol: float = 1e-5
     covariance: bool = True
-    relinearize_passes: int = 1
+    relinearize_passes: int = 0
     initialization: str = "gated_ekf"
     optimizer: str = "lm"
     gnc_outlier_weight: float = 0.5
