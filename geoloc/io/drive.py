@@ -17,7 +17,7 @@ from geoloc.io.generic_csv import (
 )
 from geoloc.types import Drive
 
-__all__ = ["open_drive", "detect_layout", "LAYOUTS", "KITTI_RAW_DRIVE_PATTERN"]
+__all__ = ["open_drive", "detect_layout", "kitti360_sequences", "LAYOUTS", "KITTI_RAW_DRIVE_PATTERN"]
 
 #: Folder name of a KITTI raw drive, e.g. ``2011_09_26_drive_0001_sync``.
 KITTI_RAW_DRIVE_PATTERN = re.compile(r".*_drive_\d+_(sync|extract)")
@@ -34,7 +34,7 @@ _EXPECTED = (
 )
 
 
-def _kitti360_sequences(root: Path) -> list[str]:
+def kitti360_sequences(root: Path) -> list[str]:
     """Sequence folders found under the KITTI-360 pose folders (``data_poses/<seq>``, ``data_poses_oxts/...``)."""
     found = set()
     for poses in root.glob("data_poses*"):
@@ -132,7 +132,7 @@ def open_drive(
         return read_generic_drive(path)
     if layout == "kitti360":
         if sequence is None:
-            sequences = _kitti360_sequences(path)
+            sequences = kitti360_sequences(path)
             if len(sequences) != 1:
                 raise ValueError(
                     f"{path}: a KITTI-360 root with {len(sequences)} sequences ({', '.join(sequences) or 'none'} "
