@@ -134,7 +134,8 @@ def test_outliers_with_wrong_yaw_do_not_poison_the_smoothers():
 
 
 _FROM_MEASUREMENTS = ("batch.batch.initialization=measurements",)
-_FROZEN = ("batch.graph.constraints.nonholonomic_form=velocity",)
+# the velocity form with the relinearize pass that refreezes its directions around the solution (factors/config.py)
+_FROZEN = ("batch.graph.constraints.nonholonomic_form=velocity", "batch.batch.relinearize_passes=1")
 
 
 def test_what_outliers_poison_in_a_start_from_the_measurements():
