@@ -280,3 +280,48 @@ def test_start_between_imu_samples_uses_the_next_sample():
     ref.add_imu(ImuSamples(imu.t_s[i0:], imu.accel_mps2[i0:], imu.gyro_radps[i0:]))
     assert s.cov_xy_yaw[2, 2] == pytest.approx(ref.step(6.0).cov_xy_yaw[2, 2], rel=0.01)
     np.testing.assert_allclose(s.xy_yaw[:2], motion.at([6.0]).position_world_m[0, :2], atol=0.01)
+
+
+def test_the_compiled_propagation_equals_ctra_step_and_the_covariance_products():
+    """geoloc/estimation/ctra_kernel.py against the numpy form it replaced: ctra_step's states and Jacobians,
+    P <- F P F^T + G diag(q / dt) G^T + diag(q_diag) dt per piece, the transition; held pieces and a bridged gap."""
+    from geoloc.estimation import ctra_kernel
+
+    rng = np.random.default_rng(3)
+    for transition in (False, True):
+        x0 = np.array([3.0, -2.0, 0.7, 8.0, 0.01, -0.05])
+        A = rng.normal(size=(6, 6))
+        P0 = A @ A.T * 0.01
+        t_samples = np.cumsum(rng.uniform(0.005, 0.02, 12)) + 0.01
+        t_samples[7:] += 0.8  # a gap after the 7th sample: bridged beyond max_gap_s
+        u = rng.normal(size=(12, 2)) * [0.3, 1.0]
+        u0, t_u0, max_gap = np.array([0.1, 0.4]), 0.0, 0.5
+        q_input, q_gap, q_diag = (
+            np.array([1e-4, 1e-2]),
+            np.array([0.04, 1.0]),
+            np.array([1e-4, 1e-4, 1e-8, 1e-2, 1e-10, 1e-6]),
+        )
+        t_end = t_samples[-1] + 0.013
+        x, P, Phi, pieces, gaps = ctra_kernel.propagate(x0, P0, 0.0, t_end, t_samples, u, u0, t_u0, max_gap,
+                                                         q_input, q_gap, q_diag, transition)  # fmt: skip
+        # the numpy form: the intervals' held and bridged pieces, ctra_step, the products
+        a = np.concatenate([[0.0], t_samples])
+        b = np.concatenate([t_samples, [t_end]])
+        uu = np.vstack([u0, u])
+        cut = np.concatenate([[t_u0], t_samples]) + max_gap
+        hold, gap = np.clip(np.minimum(b, cut) - a, 0, None), np.clip(b - np.maximum(a, cut), 0, None)
+        dt = np.stack([hold, gap], 1).reshape(-1)
+        inputs = np.stack([uu, np.broadcast_to(x0[4:6], uu.shape)], 1).reshape(-1, 2)
+        is_gap = np.tile([False, True], len(a))
+        keep = dt > 0
+        dt, inputs, is_gap = dt[keep], inputs[keep], is_gap[keep]
+        states, F, G = ctra_step(x0, inputs[:, 0], inputs[:, 1], dt)
+        q = np.where(is_gap[:, None], q_gap, q_input) / dt[:, None]
+        P_ref, Phi_ref = P0.copy(), np.eye(6)
+        for k in range(len(dt)):
+            P_ref = F[k] @ P_ref @ F[k].T + G[k] @ np.diag(q[k]) @ G[k].T + np.diag(q_diag * dt[k])
+            Phi_ref = F[k] @ Phi_ref
+        assert pieces == len(dt) == 14 and gaps == 1
+        np.testing.assert_allclose(x, states[-1], rtol=1e-13, atol=1e-12)
+        np.testing.assert_allclose(P, P_ref, rtol=1e-11, atol=1e-15)
+        np.testing.assert_allclose(Phi, Phi_ref if transition else np.eye(6), rtol=1e-12, atol=1e-14)

@@ -24,6 +24,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from geoloc.estimation import ctra_kernel
 from geoloc.estimation.gating import chi2_quantile, innovation
 from geoloc.estimation.interface import Estimator, InitialState, PendingMotion, StateEstimate, Trajectory
 from geoloc.estimation.registry import EstimatorSpec
@@ -360,44 +361,22 @@ class EkfEstimator(Estimator):
         if t_s < self._t - 1e-9:
             raise ValueError(f"{self.name}: time {t_s:.6f} s is before the filter's time {self._t:.6f} s")
         n = int(np.searchsorted(self._buf_t, t_s, side="right"))
-        x, P = self._x.copy(), self._P.copy()
-        a = np.concatenate([[self._t], self._buf_t[:n]])  # interval starts
-        b = np.concatenate([self._buf_t[:n], [t_s]])  # interval ends
-        u = np.empty((n + 1, 2))
-        u[1:] = self._buf_u[:n]
-        t_u = np.concatenate([[self._t_u], self._buf_t[:n]])  # time of each interval's input sample
+        t_u0 = self._t_u
         if self._u is not None:
-            u[0] = self._u
+            u0 = np.array(self._u)
         elif len(self._buf_t) and self._buf_t[0] - self._t <= self.cfg.max_gap_s:
             # before the first sample after the start: hold that sample backwards (it is at most max_gap_s away)
-            u[0], t_u[0] = self._buf_u[0], self._buf_t[0]
+            u0, t_u0 = self._buf_u[0], float(self._buf_t[0])
         else:
-            u[0] = (0.0, 0.0)
-        cut = t_u + self.cfg.max_gap_s
-        d_hold = np.clip(np.minimum(b, cut) - a, 0.0, None)
-        d_gap = np.clip(b - np.maximum(a, cut), 0.0, None)
-        n_gaps = int(np.count_nonzero((d_gap > 0) & (a <= cut)))
-        # pieces in time order: each interval's held part, then its bridged part
-        dt = np.stack([d_hold, d_gap], axis=1).reshape(-1)
-        uu = np.stack([u, np.broadcast_to(x[4:6], u.shape)], axis=1).reshape(-1, 2)
-        gap = np.tile([False, True], n + 1)
-        use = dt > 0
-        dt, uu, gap = dt[use], uu[use], gap[use]
-        if len(dt) == 0:
-            return x, P, n, 0, np.eye(_N) if transition else None
-        states, F, G = ctra_step(x, uu[:, 0], uu[:, 1], dt)
-        q_in = np.where(gap[:, None], self._q_gap[None, :], self._q_input[None, :]) / dt[:, None]
-        Q = np.einsum("kim,km,kjm->kij", G, q_in, G)
-        Q[:, range(_N), range(_N)] += self._q_diag[None, :] * dt[:, None]
-        Ft = F.transpose(0, 2, 1)
-        for k in range(len(dt)):
-            P = F[k] @ P @ Ft[k] + Q[k]
-        Phi = None
-        if transition:
-            Phi = np.eye(_N)
-            for k in range(len(dt)):
-                Phi = F[k] @ Phi
-        x = states[-1].copy()
+            u0 = np.zeros(2)
+        # each interval's held part, then its bridged part, in time order (geoloc/estimation/ctra_kernel.py)
+        x, P, Phi, pieces, n_gaps = ctra_kernel.propagate(
+            self._x, self._P, self._t, t_s, self._buf_t[:n], self._buf_u[:n], u0, t_u0, self.cfg.max_gap_s,
+            self._q_input, self._q_gap, self._q_diag, transition
+        )  # fmt: skip
+        if pieces == 0:
+            return x, P, n, 0, Phi if transition else None
+        Phi = Phi if transition else None
         if not self.cfg.allow_reverse and x[3] < 0.0 and P[3, 3] < 1.0:
             x[3] = 0.0  # state projection onto v >= 0 (covariance kept), once the speed is known to 1 m/s
         return x, 0.5 * (P + P.T), n, n_gaps, Phi

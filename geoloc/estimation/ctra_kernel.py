@@ -1,0 +1,169 @@
+"""The EKF's propagation over one epoch's IMU pieces, compiled (numba): the same CTRA equations as
+:func:`geoloc.estimation.ekf.ctra_step` (docs/ekf.md), with the covariance and the transition accumulated in the
+same loop. Python and numpy spent about 0.4 ms a step on these 6 x 6 products; compiled they take a few
+microseconds, which is what batch smoothing's gated start (an EKF run alongside) waits for on long drives.
+
+Equal to the numpy form to rounding (tests/test_ekf.py), not bit for bit: the sums of the products run in another
+order than BLAS's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__ = ["propagate"]
+
+_N = 6
+
+
+@numba.njit(cache=True)
+def _f123(phi: float) -> tuple[float, float, float, float, float, float]:
+    """f1, f2, f3 (real, imaginary), as ekf._f123: the series below |phi| = 1e-2."""
+    if abs(phi) < 1e-2:
+        p2 = phi * phi
+        p4 = p2 * p2
+        return (
+            1 - p2 / 6 + p4 / 120,
+            phi * (0.5 - p2 / 24 + p4 / 720),
+            0.5 - p2 / 8 + p4 / 144,
+            phi * (1 / 3 - p2 / 30 + p4 / 840),
+            1 / 3 - p2 / 10 + p4 / 168,
+            phi * (0.25 - p2 / 36 + p4 / 960),
+        )
+    s, c = math.sin(phi), math.cos(phi)
+    p2, p3 = phi * phi, phi * phi * phi
+    return (
+        s / phi,
+        (1 - c) / phi,
+        (c + phi * s - 1) / p2,
+        (s - phi * c) / p2,
+        ((p2 - 2) * s + 2 * phi * c) / p3,
+        (2 * phi * s - (p2 - 2) * c - 2) / p3,
+    )
+
+
+@numba.njit(cache=True)
+def _piece(x, P, Phi, w_meas, a_meas, T, q_w, q_a, q_diag, transition, bw, ba, F, G, FP) -> None:
+    """One piece of length ``T`` with held inputs: ``x``, ``P`` (and ``Phi``) updated in place."""
+    n = P.shape[0]  # a run-time bound: constant 6 x 6 x 6 loops unrolled cost seconds of compilation
+    w = w_meas - bw
+    a = a_meas - ba
+    th, v = x[2], x[3]
+    f1r, f1i, f2r, f2i, f3r, f3i = _f123(w * T)
+    c, s = math.cos(th), math.sin(th)
+    lr = v * T * f1r + a * T * T * f2r
+    li = v * T * f1i + a * T * T * f2i
+    dx, dy = c * lr - s * li, s * lr + c * li
+    dwr = -(v * T * T * f2i + a * T * T * T * f3i)
+    dwi = v * T * T * f2r + a * T * T * T * f3r
+    dpx_dw, dpy_dw = c * dwr - s * dwi, s * dwr + c * dwi
+    dpx_dv, dpy_dv = c * T * f1r - s * T * f1i, s * T * f1r + c * T * f1i
+    dpx_da, dpy_da = c * T * T * f2r - s * T * T * f2i, s * T * T * f2r + c * T * T * f2i
+    F[:, :] = 0.0
+    for i in range(n):
+        F[i, i] = 1.0
+    F[0, 2], F[1, 2] = -dy, dx
+    F[0, 3], F[1, 3] = dpx_dv, dpy_dv
+    F[0, 4], F[1, 4] = -dpx_dw, -dpy_dw
+    F[0, 5], F[1, 5] = -dpx_da, -dpy_da
+    F[2, 4] = -T
+    F[3, 5] = -T
+    G[:, :] = 0.0
+    G[0, 0], G[1, 0], G[2, 0] = dpx_dw, dpy_dw, T
+    G[0, 1], G[1, 1], G[3, 1] = dpx_da, dpy_da, T
+    x[0] += dx
+    x[1] += dy
+    x[2] = th + w * T
+    x[3] = v + a * T
+    # P <- F P F^T + G diag(q_w, q_a) G^T + diag(q_diag) T
+    _mul(F, P, FP, False)
+    _mul(FP, F, P, True)
+    for i in range(n):
+        for j in range(n):
+            P[i, j] += G[i, 0] * q_w * G[j, 0] + G[i, 1] * q_a * G[j, 1]
+        P[i, i] += q_diag[i] * T
+    if transition:
+        _mul(F, Phi, FP, False)
+        Phi[:, :] = FP
+
+
+@numba.njit(cache=True)
+def _mul(A: np.ndarray, B: np.ndarray, out: np.ndarray, b_transposed: bool) -> None:
+    """``out = A @ B`` (or ``A @ B.T``) for square matrices, ``out`` not ``A`` or ``B``."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for m in range(n):
+                acc += A[i, m] * (B[j, m] if b_transposed else B[m, j])
+            out[i, j] = acc
+
+
+@numba.njit(cache=True)
+def propagate(
+    x0: np.ndarray,
+    P0: np.ndarray,
+    t0_s: float,
+    t_s: float,
+    t_samples_s: np.ndarray,
+    u_samples: np.ndarray,
+    u0: np.ndarray,
+    t_u0_s: float,
+    max_gap_s: float,
+    q_input: np.ndarray,
+    q_gap: np.ndarray,
+    q_diag: np.ndarray,
+    transition: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
+    """CTRA from ``t0_s`` to ``t_s`` through the IMU samples between, the covariance along.
+
+    The intervals start at ``t0_s`` and at each sample; each holds its input (``u0`` for the first, sampled at
+    ``t_u0_s``; then each sample's) for at most ``max_gap_s`` after the input's time, and is bridged beyond that
+    (zero inputs: the biases; gap noise densities). Pieces of zero length are skipped.
+
+    Args:
+        x0: the state at ``t0_s``, shape (6,) (ekf.STATE_NAMES).
+        P0: its covariance, shape (6, 6).
+        t_samples_s: the samples' times, in (t0_s, t_s], shape (n,).
+        u_samples: their inputs (body yaw rate, forward acceleration; biases not removed), shape (n, 2).
+        u0: the input held from ``t0_s``, shape (2,).
+        q_input, q_gap: input noise densities, held and bridged, shape (2,) (divided by each piece's length).
+        q_diag: process noise densities of the state, shape (6,) (times each piece's length).
+        transition: also accumulate the transition.
+
+    Returns:
+        the state at ``t_s`` (6,), its covariance (6, 6), the transition (6, 6) (identity unless
+        ``transition``), the number of pieces and the number of gaps that began.
+    """
+    x = x0.copy()
+    P = P0.copy()
+    Phi = np.eye(_N)
+    bw, ba = x0[4], x0[5]
+    F = np.zeros((_N, _N))
+    G = np.zeros((_N, 2))
+    FP = np.zeros((_N, _N))
+    n = len(t_samples_s)
+    pieces = gaps = 0
+    for i in range(n + 1):
+        a = t0_s if i == 0 else t_samples_s[i - 1]
+        b = t_s if i == n else t_samples_s[i]
+        t_u = t_u0_s if i == 0 else t_samples_s[i - 1]
+        w_meas = u0[0] if i == 0 else u_samples[i - 1, 0]
+        a_meas = u0[1] if i == 0 else u_samples[i - 1, 1]
+        cut = t_u + max_gap_s
+        d_hold = max(min(b, cut) - a, 0.0)
+        d_gap = max(b - max(a, cut), 0.0)
+        if d_gap > 0 and a <= cut:
+            gaps += 1
+        if d_hold > 0:
+            _piece(x, P, Phi, w_meas, a_meas, d_hold, q_input[0] / d_hold, q_input[1] / d_hold, q_diag, transition,
+                   bw, ba, F, G, FP)  # fmt: skip
+            pieces += 1
+        if d_gap > 0:
+            _piece(x, P, Phi, bw, ba, d_gap, q_gap[0] / d_gap, q_gap[1] / d_gap, q_diag, transition, bw, ba, F, G,
+                   FP)  # fmt: skip
+            pieces += 1
+    return x, P, Phi, pieces, gaps
