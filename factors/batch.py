@@ -23,10 +23,10 @@ import numpy as np
 from factors.config import BatchEstimatorConfig
 from factors.graph import GraphBuilder, NavEstimate, X, insert_state, state_from_values
 from factors.imu import ImuBuffer
-from geoloc.estimation.gating import mahalanobis2
+from factors.noise import xy_yaw_cov_of_pose_cov
 from geoloc.estimation.interface import Estimator, InitialState, PendingMotion, StateEstimate, Trajectory
 from geoloc.estimation.registry import build, get_spec
-from geoloc.geometry import with_xy_yaw
+from geoloc.geometry import with_xy_yaw, wrap_angle_rad, xy_yaw_of_T
 from geoloc.types import ImuSamples, PoseMeasurement, RelativeMotion
 
 __all__ = ["BatchSmoother", "BatchResult", "Remeasure"]
@@ -219,10 +219,10 @@ class BatchSmoother(Estimator):
             per_pass.append(n_iter)
             t_opt += time.perf_counter() - t0
         t0 = time.perf_counter()
-        states = self._states(graph, values)
+        trajectory = self._trajectory(graph, values)
         t_cov = time.perf_counter() - t0
         self.result = BatchResult(
-            trajectory=Trajectory.from_states(states, "batch"),
+            trajectory=trajectory,
             iterations=sum(n for n in per_pass if n >= 0),
             initial_error=float(initial_error),
             final_error=float(graph.error(values)),
@@ -322,7 +322,9 @@ class BatchSmoother(Estimator):
             insert_state(values, k, state)
         return values
 
-    def _states(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> list[StateEstimate]:
+    def _trajectory(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> Trajectory:
+        """The solution at every epoch with the (x, y, yaw) marginals (NaN without them); records the
+        down-weighted measurements."""
         marginals = None
         if self.cfg.batch.covariance:
             try:
@@ -331,31 +333,42 @@ class BatchSmoother(Estimator):
                 first = " ".join(str(e).strip().split("\n\n")[0].split()) or type(e).__name__  # its first paragraph
                 log.warning("batch: no marginal covariances (GTSAM: %s); the trajectory is kept, its covariances "
                             "are NaN", first)  # fmt: skip
-        out = []
-        for k, t in enumerate(self._t_s):
-            cov = np.asarray(marginals.marginalCovariance(X(k))) if marginals is not None else None
-            out.append(state_from_values(values, k, t).to_state(cov))
-        self.downweighted_t_s = self._downweighted(out)
-        return out
+        n = len(self._t_s)
+        T = np.stack([values.atPose3(X(k)).matrix() for k in range(n)])
+        if marginals is not None:
+            cov_pose = np.stack([marginals.marginalCovariance(X(k)) for k in range(n)])
+            cov = xy_yaw_cov_of_pose_cov(cov_pose, T[:, :3, :3])
+        else:
+            cov = np.full((n, 3, 3), np.nan)
+        self.downweighted_t_s = self._downweighted(xy_yaw_of_T(T))
+        return Trajectory(np.asarray(self._t_s, np.float64), T, cov, "batch")
 
-    def _downweighted(self, states: list[StateEstimate]) -> list[float]:
-        """Times of the measurements GNC rejected and of those whose Mahalanobis distance to the solution exceeds
-        the kernel's threshold (Huber: weight below 1; Cauchy: below 1/2)."""
+    def _downweighted(self, xy_yaw: np.ndarray) -> list[float]:
+        """Times of the measurements GNC rejected and of those whose Mahalanobis distance to the solution
+        (``xy_yaw``, shape (N, 3)) exceeds the kernel's threshold (Huber: weight below 1; Cauchy: below 1/2)."""
         mcfg = self.cfg.graph.measurement
-        out = []
-        for k, (m, s) in enumerate(zip(self._measurements, states, strict=True)):
+        out = set()
+        tested: dict[int, list[int]] = {2: [], 3: []}  # epochs by the measurement's degrees of freedom
+        for k, m in enumerate(self._measurements):
             if m is None:
                 continue
             if k in self._gnc_outliers:
-                out.append(m.t_s)
+                out.add(k)
+            elif mcfg.robust != "none":
+                tested[3 if m.has_yaw else 2].append(k)
+        for d, ks in tested.items():
+            if not ks:
                 continue
-            if mcfg.robust == "none":
-                continue
-            if mahalanobis2(m, s.xy_yaw, np.asarray(m.cov) * mcfg.cov_scale) > mcfg.robust_k**2:
-                out.append(m.t_s)
-        if out:
-            log.info("batch: %d of %d measurements rejected or down-weighted", len(out), self._n_measurements())
-        return out
+            y = np.stack([np.asarray(self._measurements[k].z, np.float64) for k in ks]) - xy_yaw[ks, :d]
+            if d == 3:
+                y[:, 2] = wrap_angle_rad(y[:, 2])
+            S = np.stack([np.asarray(self._measurements[k].cov, np.float64) for k in ks]) * mcfg.cov_scale
+            d2 = np.einsum("ki,ki->k", y, np.linalg.solve(S, y[:, :, None])[:, :, 0])
+            out.update(k for k, v in zip(ks, d2, strict=True) if v > mcfg.robust_k**2)
+        times = [self._measurements[k].t_s for k in sorted(out)]
+        if times:
+            log.info("batch: %d of %d measurements rejected or down-weighted", len(times), self._n_measurements())
+        return times
 
     def _n_measurements(self) -> int:
         return sum(m is not None for m in self._measurements)

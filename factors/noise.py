@@ -24,8 +24,7 @@ __all__ = [
 
 #: rows of the world-aligned tangent error [rot_x, rot_y, rot_z, x, y, z] that hold (x, y, yaw)
 XY_YAW_ROWS = (3, 4, 2)
-_XY_YAW_LIST = list(XY_YAW_ROWS)
-_XY_YAW_BLOCK = np.ix_(_XY_YAW_LIST, _XY_YAW_LIST)
+_XY_YAW_BLOCK = np.ix_(XY_YAW_ROWS, XY_YAW_ROWS)
 
 ROBUST_KERNELS = ("none", "huber", "cauchy")
 
@@ -85,12 +84,16 @@ def pose_information_xy_yaw(
 
 
 def xy_yaw_cov_of_pose_cov(cov_pose: np.ndarray, R_world_body: np.ndarray) -> np.ndarray:
-    """The (x_m, y_m, yaw_rad) world covariance of a Pose3 tangent covariance, shape (3, 3).
+    """The (x_m, y_m, yaw_rad) world covariance of a Pose3 tangent covariance, shape (..., 3, 3).
 
     Args:
-        cov_pose: marginal covariance of a Pose3 in its tangent space [omega, v] (GTSAM order), shape (6, 6).
-        R_world_body: the pose's rotation, shape (3, 3).
+        cov_pose: marginal covariance of a Pose3 in its tangent space [omega, v] (GTSAM order), shape (..., 6, 6).
+        R_world_body: the pose's rotation, shape (..., 3, 3).
     """
-    J = world_to_tangent(R_world_body)[_XY_YAW_LIST, :]
-    C = J @ np.asarray(cov_pose) @ J.T
-    return 0.5 * (C + C.T)
+    R = np.asarray(R_world_body, np.float64)
+    J = np.zeros(R.shape[:-2] + (3, 6))  # the rows XY_YAW_ROWS of world_to_tangent(R)
+    J[..., 0, 3:] = R[..., 0, :]
+    J[..., 1, 3:] = R[..., 1, :]
+    J[..., 2, :3] = R[..., 2, :]
+    C = J @ np.asarray(cov_pose) @ np.swapaxes(J, -1, -2)
+    return 0.5 * (C + np.swapaxes(C, -1, -2))
