@@ -181,7 +181,9 @@ class Isam2Config:
         lag_s: fixed-lag window (states older than this are marginalised out); 0 keeps every state (full iSAM2,
             whose per-update cost grows with the drive).
         relinearize_threshold: ISAM2Params.relinearizeThreshold.
-        relinearize_skip: ISAM2Params.relinearizeSkip.
+        relinearize_skip: ISAM2Params.relinearizeSkip: relinearization is checked every this many updates (10,
+            GTSAM's default: the same tracks as every update on the development drives, 3.4x less time per update
+            on the KITTI logs).
         extra_updates: extra ``update()`` calls per epoch (more relinearisation, more cost).
         factorization: ``QR`` (robust to the wide range of information, from loose sigmas to the tight bias
             random walk) or ``CHOLESKY`` (faster, trips gtsam 4.3's conditioning check more easily).
@@ -216,7 +218,7 @@ class Isam2Config:
 
     lag_s: float = 5.0
     relinearize_threshold: float = 0.01
-    relinearize_skip: int = 1
+    relinearize_skip: int = 10
     extra_updates: int = 0
     factorization: str = "QR"
     causal_covariance: bool = True

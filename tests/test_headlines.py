@@ -39,7 +39,7 @@ def _kitti_runs(overrides: tuple[str, ...] = ()):
 
 @pytest.mark.parametrize(("row", "bound_m"), [("batch", 0.6), ("isam2_smoothed", 0.5)])
 def test_kitti_first_150_s_every_10th_fix_with_the_shipped_profile(row, bound_m):
-    """Benchmark 1 (bench_kitti_gps.py) on its first 150 s: held-out RMSE (measured: batch 0.373 m, smoothed
+    """Benchmark 1 (bench_kitti_gps.py) on its first 150 s: held-out RMSE (measured: batch 0.376 m, smoothed
     iSAM2 0.352 m; before the chord form of the non-holonomic constraint 0.799 and 0.537 m)."""
     m = _kitti_runs()[0][row].metrics_held_out
     assert m is not None and m.n_epochs > 100
@@ -48,12 +48,13 @@ def test_kitti_first_150_s_every_10th_fix_with_the_shipped_profile(row, bound_m)
 
 def test_kitti_online_isam2_on_sparse_fixes_is_not_worse_than_the_ekf():
     """A fix every 10 s: between fixes online iSAM2 dead-reckons. Held-out RMSE after the first fix, first 150 s
-    (measured: online iSAM2 1.905 m, EKF 2.012 m); with the non-holonomic constraint frozen at the predicted
-    heading (``nonholonomic_form=velocity``, the default sigmas) online iSAM2 was 33.9 m."""
+    (measured: online iSAM2 1.774 m, EKF 2.012 m); with the non-holonomic constraint frozen at the predicted
+    heading (``nonholonomic_form=velocity``, the default sigmas) online iSAM2 is 7.83 m (33.9 m when it relinearized
+    at every update, before ``relinearize_skip`` 10)."""
     _, after = _kitti_runs()
     assert after["isam2_online"] <= after["ekf"]
     frozen = ("isam2.graph.constraints.nonholonomic_form=velocity",)
-    assert _kitti_runs(frozen)[1]["isam2_online"] > 5 * after["ekf"]
+    assert _kitti_runs(frozen)[1]["isam2_online"] > 3 * after["ekf"]
 
 
 @lru_cache(maxsize=2)

@@ -4,7 +4,8 @@
 isam2:
   lag_s: 5.0                          # fixed-lag window; 0 keeps every state (unbounded cost)
   relinearize_threshold: 0.01
-  relinearize_skip: 1
+  relinearize_skip: 10                # relinearize every 10th update (GTSAM's default and its example's): 3.4x
+                                      # less per update on the KITTI logs, the same tracks (README, Speed)
   extra_updates: 0
   factorization: QR                   # QR | CHOLESKY
   causal_covariance: true
