@@ -96,10 +96,11 @@ def main(argv: list[str] | None = None) -> int:
         f"wall time with 2 workers <= {TARGET_RATIO} x with 1": ratio <= TARGET_RATIO,
         "the rerun skips every finished drive": rerun.counts()["skipped"] == len(drives),
     }
-    print(f"{'run':<18}{'wall s':>9}{'start-up s':>12}{'drives/min':>12}")
-    for label in runs:
+    print(f"{'run':<18}{'wall s':>9}{'start-up s':>12}{'drives/min':>12}{'task CPU s':>12}{'peak MB':>9}")
+    for label, r in runs.items():
         rate = 60 * len(drives) / totals[label]
-        print(f"{label:<18}{totals[label]:>9.1f}{runs[label].startup_s:>12.1f}{rate:>12.2f}")
+        cpu, mb = sum(o.cpu_s for o in r.outcomes), max(o.peak_rss_mb for o in r.outcomes)
+        print(f"{label:<18}{totals[label]:>9.1f}{r.startup_s:>12.1f}{rate:>12.2f}{cpu:>12.1f}{mb:>9.0f}")
     print(f"{'rerun_workers_2':<18}{totals['rerun_workers_2']:>9.1f}{rerun.startup_s:>12.1f}")
     print(f"2 workers / 1 worker: {ratio:.2f} (target <= {TARGET_RATIO}); machine {cpu_name()}")
     for k, v in checks.items():

@@ -103,6 +103,8 @@ class DriveOutcome:
         mode: the registration mode that ran (``loop``, ``drive``, ``cached``), or None.
         error: one line, when failed.
         worker: where it ran (the worker's address, or ``local``).
+        peak_rss_mb: the peak resident memory of the process that ran it so far, MB (Linux and macOS; 0 elsewhere).
+        cpu_s: CPU time of the process during the task, every thread (above ``elapsed_s``: more than one core).
     """
 
     name: str
@@ -113,6 +115,8 @@ class DriveOutcome:
     mode: str | None = None
     error: str | None = None
     worker: str = "local"
+    peak_rss_mb: float = 0.0
+    cpu_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -280,7 +284,7 @@ def _finished(task: DriveTask) -> dict | None:
 
 def run_drive_task(task: DriveTask) -> DriveOutcome:
     """Runs one task (in a worker or in this process); never raises for a failing drive: the outcome says why."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     worker = _worker_name()
     done = _finished(task)
     if done is not None:
@@ -299,9 +303,10 @@ def run_drive_task(task: DriveTask) -> DriveOutcome:
         text = " ".join(str(e).split())
         log.error("%s: failed: %s: %s", task.name, type(e).__name__, text)
         return DriveOutcome(task.name, task.out_dir, "failed", time.perf_counter() - t0,
-                            error=f"{type(e).__name__}: {text}", worker=worker)  # fmt: skip
+                            error=f"{type(e).__name__}: {text}", worker=worker, peak_rss_mb=_peak_rss_mb(),
+                            cpu_s=time.process_time() - c0)  # fmt: skip
     return DriveOutcome(task.name, task.out_dir, "done", time.perf_counter() - t0, _rows(result), res.mode,
-                        worker=worker)  # fmt: skip
+                        worker=worker, peak_rss_mb=_peak_rss_mb(), cpu_s=time.process_time() - c0)  # fmt: skip
 
 
 def _run_into_folder(task: DriveTask) -> tuple:
@@ -319,6 +324,24 @@ def _run_into_folder(task: DriveTask) -> tuple:
         folder.commit({"drive": task.drive, "sequence": task.sequence, "dataset_key": task.key,
                        "registration": res.mode})  # fmt: skip
     return res, result
+
+
+def _peak_rss_mb() -> float:
+    """The process's peak resident memory, MB: VmHWM of /proc/self/status (Linux; getrusage's figure would include
+    the parent's peak, inherited at fork), else getrusage's (macOS), else 0."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    try:
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / (1 << 20)  # bytes on macOS
+    except (ImportError, OSError):
+        return 0.0
 
 
 def _worker_name() -> str:
@@ -416,9 +439,9 @@ def format_summary(result: DatasetResult) -> str:
     summary = result.to_dict()
     lines.append(f"{'mean APE m':46s}" + "".join(f"{summary['mean'][r]['ape_mean_m']:15.3f} " for r in rows))
     c = result.counts()
-    where = f"{result.workers} workers at {result.scheduler}" if result.scheduler else "in this process"
+    where = f"on {result.workers} workers at {result.scheduler}" if result.scheduler else "in this process"
     lines.append(f"{len(result.outcomes)} drives: {c['done']} run, {c['skipped']} skipped (finished before), "
-                 f"{c['failed']} failed; {result.wall_s:.1f} s on {where} (* = lost)")  # fmt: skip
+                 f"{c['failed']} failed; {result.wall_s:.1f} s {where} (* = lost)")  # fmt: skip
     return "\n".join(lines)
 
 
