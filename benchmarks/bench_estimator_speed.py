@@ -5,7 +5,9 @@
   The p95 is reported, not checked: iSAM2 relinearizes at every 10th update, so a window's p95 is the tail of
   the relinearizing updates, whose cost follows what the vehicle does there (3.0 to 5.3 ms in windows around
   steps 1,000 to 10,000 of this drive, with no trend, where the p50 stays at 1.5-2.0 ms). Both the smoother
-  update alone and the whole ``step`` (preintegration, factors, update, estimate and marginal covariance), in
+  update alone and the whole ``step`` (preintegration, factors, update, estimate and marginal covariance); the
+  window around step 1,000 comes from a second, fresh run right after the long one (so both windows are timed
+  within seconds of each other; the long run's own early window is recorded too), in
   wall time and in the process's CPU time. The pass/fail verdict is on CPU time: on the shared 2-core machine
   other jobs preempt the benchmark and inflate the wall-time p95 at random; the CPU time of a step is the
   estimator's own cost. The load average is recorded with the result.
@@ -17,7 +19,7 @@
   compared with the ground truth (mean APE).
 - EKF (configs/estimators/ekf.yaml): updates (``step`` with a measurement) per second.
 
-    python benchmarks/bench_estimator_speed.py [--out ...] [--steps 10100]
+    python benchmarks/bench_estimator_speed.py [--out ...] [--steps 10500] [--seed 5]
 
 Exits 1 when iSAM2's cost is not bounded or batch misses the 2x target.
 """
@@ -132,27 +134,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "bench_estimator_speed.json"))
     parser.add_argument("--steps", type=int, default=10_000 + WINDOW, help="iSAM2 steps (>= 10,000 + 500)")
     parser.add_argument("--batch-poses", type=int, default=10_000)
+    parser.add_argument("--seed", type=int, default=5, help="the simulated drive (default 5; others for rechecks)")
     args = parser.parse_args(argv)
     late = min(10_000, args.steps - WINDOW)
 
     t = time.perf_counter()
-    drive = sim_drive(seed=5, duration_s=args.steps / 10.0 + 1.0, outlier_fraction=0.0)
+    drive = sim_drive(seed=args.seed, duration_s=args.steps / 10.0 + 1.0, outlier_fraction=0.0)
     inputs = prepare_inputs(drive, load_config(StartConfig, None, ["sigma_xy_m=0.5", "sigma_yaw_deg=0.5"]))
     print(f"simulated {len(inputs.measurements)} measurements in {time.perf_counter() - t:.1f} s")
-    result: dict = {"benchmark": "bench_estimator_speed", "steps": args.steps}
+    result: dict = {"benchmark": "bench_estimator_speed", "steps": args.steps, "seed": args.seed}
 
-    isam2 = build("isam2")
-    step_s, step_cpu_s = drive_estimator(isam2, inputs, args.steps, "isam2")
-    series = {
-        "update": np.asarray(isam2.update_times_s[1:]),
-        "step": step_s,
-        "update_cpu": np.asarray(isam2.update_cpu_times_s[1:]),
-        "step_cpu": step_cpu_s,
-    }
+    def isam2_series(n_steps: int) -> tuple[dict, object]:
+        est = build("isam2")
+        step_s, step_cpu_s = drive_estimator(est, inputs, n_steps, "isam2")
+        upd, upd_cpu = np.asarray(est.update_times_s[1:]), np.asarray(est.update_cpu_times_s[1:])
+        return {"update": upd, "step": step_s, "update_cpu": upd_cpu, "step_cpu": step_cpu_s}, est
+
+    series, isam2 = isam2_series(args.steps)
+    # the early window again, from a fresh smoother run right after: the machine's own speed drifts over a run
+    # (up to 2x within an hour on the shared machines), which a window 9,000 steps earlier would carry
+    rerun, _ = isam2_series(1000 + WINDOW)
     res_isam2: dict = {"lag_s": isam2.cfg.isam2.lag_s, "fallbacks": len(isam2.fallbacks)}
     for name, x in series.items():
-        early, late_ = percentiles_ms(x, 1000), percentiles_ms(x, late)
+        early, late_ = percentiles_ms(rerun[name], 1000), percentiles_ms(x, late)
         res_isam2[f"{name}_at_1000"], res_isam2[f"{name}_at_{late}"] = early, late_
+        res_isam2[f"{name}_at_1000_same_run"] = percentiles_ms(x, 1000)
         res_isam2[f"{name}_ratio_p50"] = late_["p50_ms"] / early["p50_ms"]
         res_isam2[f"{name}_ratio_p95"] = late_["p95_ms"] / early["p95_ms"]
         res_isam2[f"{name}_ratio_mean"] = late_["mean_ms"] / early["mean_ms"]

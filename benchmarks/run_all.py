@@ -38,6 +38,7 @@ BENCHMARKS: dict[str, list[str]] = {
     "bench_calibration": ["--fit"],
     "bench_odometry": [],
     "bench_tracking": [],
+    "bench_dataset": [],
     "bench_oxts_imu": [],
     "tune_kitti_profile": [],
 }

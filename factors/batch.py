@@ -290,7 +290,7 @@ class BatchSmoother(Estimator):
             ref = state(k)
             m = self._measurements[k] if k not in self._gnc_outliers else None
             before = graph.size()
-            graph.push_back(self._builder.epoch(k, self._pims[k], m, ref, prev, robust=not plain))
+            self._builder.epoch(k, self._pims[k], m, ref, prev, robust=not plain, graph=graph)
             if m is not None:
                 meas_idx[before + 1] = k  # GraphBuilder.epoch: IMU factor, then the measurement factor
             prev = ref

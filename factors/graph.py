@@ -115,11 +115,12 @@ class GraphBuilder:
         predicted: NavEstimate,
         previous: NavEstimate,
         robust: bool = True,
+        graph: gtsam.NonlinearFactorGraph | None = None,
     ) -> gtsam.NonlinearFactorGraph:
         """Factors of epoch k >= 1: IMU from k-1, measurement (index 1 when given), constraints (linearised
         around ``predicted``, state k, and ``previous``, state k-1); ``robust=False`` leaves the measurement
-        factor without the config's kernel."""
-        graph = gtsam.NonlinearFactorGraph()
+        factor without the config's kernel. Added to ``graph`` when given (and returned), else to a new one."""
+        graph = gtsam.NonlinearFactorGraph() if graph is None else graph
         graph.add(gtsam.CombinedImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k), pim))
         if measurement is not None:
             graph.add(self.measurement_factor(k, measurement, predicted.pose_world_body.z(), robust))

@@ -10,6 +10,8 @@ rows (3, 4, 2) of ``e_world``. See docs/estimators.md.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import gtsam
 import numpy as np
 
@@ -42,11 +44,16 @@ def robustify(model: gtsam.noiseModel.Base, robust: str, k: float) -> gtsam.nois
     """
     if robust == "none":
         return model
-    if robust == "huber":
-        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(k), model)
-    if robust == "cauchy":
-        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(k), model)
-    raise ValueError(f"measurement.robust: unknown kernel {robust!r}; expected one of {ROBUST_KERNELS}")
+    if robust not in ("huber", "cauchy"):
+        raise ValueError(f"measurement.robust: unknown kernel {robust!r}; expected one of {ROBUST_KERNELS}")
+    return gtsam.noiseModel.Robust.Create(_m_estimator(robust, float(k)), model)
+
+
+@lru_cache(maxsize=16)
+def _m_estimator(robust: str, k: float) -> gtsam.noiseModel.mEstimator.Base:
+    """One M-estimator per kernel and threshold, shared by the factors that use it (they are immutable)."""
+    kernel = gtsam.noiseModel.mEstimator.Huber if robust == "huber" else gtsam.noiseModel.mEstimator.Cauchy
+    return kernel.Create(k)
 
 
 def world_to_tangent(R_world_body: np.ndarray) -> np.ndarray:

@@ -278,8 +278,12 @@ class ImuSamples:
         return len(self.t_s)
 
     def rows(self, i0: int, i1: int) -> ImuSamples:
-        """Samples ``i0 <= i < i1`` (by index)."""
-        return ImuSamples(self.t_s[i0:i1], self.accel_mps2[i0:i1], self.gyro_radps[i0:i1])
+        """Samples ``i0 <= i < i1`` (by index): read-only views of these, already checked (the estimators' drivers
+        take one slice an epoch)."""
+        out = object.__new__(ImuSamples)
+        for name in ("t_s", "accel_mps2", "gyro_radps"):
+            object.__setattr__(out, name, getattr(self, name)[i0:i1])
+        return out
 
     def slice_time(self, t0_s: float, t1_s: float) -> ImuSamples:
         """Samples with t0_s <= t < t1_s."""
