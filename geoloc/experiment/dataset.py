@@ -52,6 +52,8 @@ log = logging.getLogger(__name__)
 SUMMARY_KEYS = ("ape_mean_m", "ape_rmse_m", "ape_max_m", "yaw_mean_deg", "tracked", "runtime_s")
 #: the per-drive JSON (as ``geoloc compare``)
 RESULT_JSON = "comparison.json"
+#: the environment of local worker processes: one thread per numeric library (a worker is one core)
+WORKER_ENVIRONMENT = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 
 @dataclass(frozen=True)
@@ -391,8 +393,14 @@ def run_dataset(
     t_start = time.perf_counter()
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.WARNING)  # fmt: skip
+        import dask
+
+        # Dask's nanny starts workers with one thread per numeric library (kept) and MALLOC_TRIM_THRESHOLD_=65536
+        # (left out: glibc then returns every large numpy temporary to the system, and a drive took 51 s instead
+        # of 37 s here)
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": dict(WORKER_ENVIRONMENT)}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   silence_logs=logging.WARNING)  # fmt: skip
         client = Client(cluster)
     else:
         client = Client(scheduler)
