@@ -1,9 +1,10 @@
-"""The EKF's propagation over one epoch's IMU pieces, compiled (numba): the same CTRA equations as
-:func:`geoloc.estimation.ekf.ctra_step` (docs/ekf.md), with the covariance and the transition accumulated in the
-same loop. Python and numpy spent about 0.4 ms a step on these 6 x 6 products; compiled they take a few
-microseconds, which is what batch smoothing's gated start (an EKF run alongside) waits for on long drives.
+"""The EKF's CTRA propagation, compiled (numba; equations: docs/ekf.md): :func:`ctra_pieces` (the states and
+Jacobians of consecutive pieces, behind :func:`geoloc.estimation.ekf.ctra_step`) and :func:`propagate` (one
+epoch's IMU pieces with the covariance and the transition accumulated in the same loop). Python and numpy spent
+about 0.4 ms a step on these 6 x 6 products; compiled they take a few microseconds, which is what batch
+smoothing's gated start (an EKF run alongside) waits for on long drives.
 
-Equal to the numpy form to rounding (tests/test_ekf.py), not bit for bit: the sums of the products run in another
+The covariance products equal numpy's to rounding (tests/test_ekf.py), not bit for bit: their sums run in another
 order than BLAS's.
 """
 
@@ -14,7 +15,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["propagate"]
+__all__ = ["propagate", "ctra_pieces"]
 
 _N = 6
 
@@ -46,9 +47,10 @@ def _f123(phi: float) -> tuple[float, float, float, float, float, float]:
 
 
 @numba.njit(cache=True)
-def _piece(x, P, Phi, w_meas, a_meas, T, q_w, q_a, q_diag, transition, bw, ba, F, G, FP) -> None:
-    """One piece of length ``T`` with held inputs: ``x``, ``P`` (and ``Phi``) updated in place."""
-    n = P.shape[0]  # a run-time bound: constant 6 x 6 x 6 loops unrolled cost seconds of compilation
+def _ctra(x, w_meas, a_meas, T, bw, ba, F, G) -> None:
+    """One piece of length ``T`` with held inputs: the state ``x`` moved in place, its Jacobians ``F = d x' / d x``
+    (6, 6) and ``G = d x' / d (w, a)`` (6, 2) written."""
+    n = F.shape[0]
     w = w_meas - bw
     a = a_meas - ba
     th, v = x[2], x[3]
@@ -78,6 +80,13 @@ def _piece(x, P, Phi, w_meas, a_meas, T, q_w, q_a, q_diag, transition, bw, ba, F
     x[1] += dy
     x[2] = th + w * T
     x[3] = v + a * T
+
+
+@numba.njit(cache=True)
+def _piece(x, P, Phi, w_meas, a_meas, T, q_w, q_a, q_diag, transition, bw, ba, F, G, FP) -> None:
+    """One piece of length ``T`` with held inputs: ``x``, ``P`` (and ``Phi``) updated in place."""
+    _ctra(x, w_meas, a_meas, T, bw, ba, F, G)
+    n = P.shape[0]  # a run-time bound: constant 6 x 6 x 6 loops unrolled cost seconds of compilation
     # P <- F P F^T + G diag(q_w, q_a) G^T + diag(q_diag) T
     _mul(F, P, FP, False)
     _mul(FP, F, P, True)
@@ -88,6 +97,21 @@ def _piece(x, P, Phi, w_meas, a_meas, T, q_w, q_a, q_diag, transition, bw, ba, F
     if transition:
         _mul(F, Phi, FP, False)
         Phi[:, :] = FP
+
+
+@numba.njit(cache=True)
+def ctra_pieces(
+    x0: np.ndarray, yaw_rate_radps: np.ndarray, accel_mps2: np.ndarray, dt_s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CTRA over consecutive pieces with held measured inputs (biases not removed): the states after each
+    piece (K, 6) and the Jacobians ``F_k`` (K, 6, 6) and ``G_k`` (K, 6, 2), for ekf.ctra_step."""
+    K = len(dt_s)
+    states, F, G = np.empty((K, _N)), np.empty((K, _N, _N)), np.empty((K, _N, 2))
+    x = x0.copy()
+    for k in range(K):
+        _ctra(x, yaw_rate_radps[k], accel_mps2[k], dt_s[k], x0[4], x0[5], F[k], G[k])
+        states[k] = x
+    return states, F, G
 
 
 @numba.njit(cache=True)

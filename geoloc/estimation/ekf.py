@@ -108,35 +108,6 @@ class EkfConfig:
 # ---------------------------------------------------------------- CTRA
 
 
-def _f123(phi: np.ndarray) -> list[np.ndarray]:
-    """Real and imaginary parts of f1, f2, f3 (module docstring); series below |phi| = 1e-2 (error < 1e-16)."""
-    p2 = phi * phi
-    p4 = p2 * p2
-    out = [
-        1 - p2 / 6 + p4 / 120,
-        phi * (0.5 - p2 / 24 + p4 / 720),
-        0.5 - p2 / 8 + p4 / 144,
-        phi * (1 / 3 - p2 / 30 + p4 / 840),
-        1 / 3 - p2 / 10 + p4 / 168,
-        phi * (0.25 - p2 / 36 + p4 / 960),
-    ]
-    big = np.abs(phi) >= 1e-2
-    if np.any(big):
-        p = phi[big]
-        s, c = np.sin(p), np.cos(p)
-        closed = (
-            s / p,
-            (1 - c) / p,
-            (c + p * s - 1) / p**2,
-            (s - p * c) / p**2,
-            ((p**2 - 2) * s + 2 * p * c) / p**3,
-            (2 * p * s - (p**2 - 2) * c - 2) / p**3,
-        )
-        for o, v in zip(out, closed, strict=True):
-            o[big] = v
-    return out
-
-
 def ctra_step(
     state: np.ndarray, yaw_rate_radps: np.ndarray, accel_mps2: np.ndarray, dt_s: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -152,47 +123,8 @@ def ctra_step(
         states after each interval, shape (K, 6); the state Jacobians ``F_k = d x_{k+1} / d x_k``, shape (K, 6, 6);
         the input Jacobians ``G_k = d x_{k+1} / d (w, a)``, shape (K, 6, 2).
     """
-    x0, y0, th0, v0, bw, ba = (float(s) for s in state)
-    T = np.asarray(dt_s, np.float64)
-    w = np.asarray(yaw_rate_radps, np.float64) - bw
-    a = np.asarray(accel_mps2, np.float64) - ba
-    th = th0 + np.concatenate([[0.0], np.cumsum(w * T)])
-    v = v0 + np.concatenate([[0.0], np.cumsum(a * T)])
-    th_k, v_k = th[:-1], v[:-1]
-    f1r, f1i, f2r, f2i, f3r, f3i = _f123(w * T)
-    c, s = np.cos(th_k), np.sin(th_k)
-
-    def rot(re: np.ndarray, im: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return c * re - s * im, s * re + c * im
-
-    lr = v_k * T * f1r + a * T**2 * f2r
-    li = v_k * T * f1i + a * T**2 * f2i
-    dx, dy = rot(lr, li)
-    states = np.empty((len(T), _N))
-    states[:, 0] = x0 + np.cumsum(dx)
-    states[:, 1] = y0 + np.cumsum(dy)
-    states[:, 2] = th[1:]
-    states[:, 3] = v[1:]
-    states[:, 4] = bw
-    states[:, 5] = ba
-    # d/dw of the local displacement: v T^2 f1' + a T^3 f2', with f1' = i f2 and f2' = i f3
-    dwr = -(v_k * T**2 * f2i + a * T**3 * f3i)
-    dwi = v_k * T**2 * f2r + a * T**3 * f3r
-    dpx_dw, dpy_dw = rot(dwr, dwi)
-    dpx_dv, dpy_dv = rot(T * f1r, T * f1i)
-    dpx_da, dpy_da = rot(T**2 * f2r, T**2 * f2i)
-    F = np.zeros((len(T), _N, _N))
-    F[:, range(_N), range(_N)] = 1.0
-    F[:, 0, 2], F[:, 1, 2] = -dy, dx
-    F[:, 0, 3], F[:, 1, 3] = dpx_dv, dpy_dv
-    F[:, 0, 4], F[:, 1, 4] = -dpx_dw, -dpy_dw
-    F[:, 0, 5], F[:, 1, 5] = -dpx_da, -dpy_da
-    F[:, 2, 4] = -T
-    F[:, 3, 5] = -T
-    G = np.zeros((len(T), _N, 2))
-    G[:, 0, 0], G[:, 1, 0], G[:, 2, 0] = dpx_dw, dpy_dw, T
-    G[:, 0, 1], G[:, 1, 1], G[:, 3, 1] = dpx_da, dpy_da, T
-    return states, F, G
+    args = (np.ascontiguousarray(v, np.float64).reshape(-1) for v in (state, yaw_rate_radps, accel_mps2, dt_s))
+    return ctra_kernel.ctra_pieces(*args)  # the compiled equations the filter runs (ctra_kernel._ctra)
 
 
 # ---------------------------------------------------------------- the filter
@@ -374,9 +306,9 @@ class EkfEstimator(Estimator):
             self._x, self._P, self._t, t_s, self._buf_t[:n], self._buf_u[:n], u0, t_u0, self.cfg.max_gap_s,
             self._q_input, self._q_gap, self._q_diag, transition
         )  # fmt: skip
-        if pieces == 0:
-            return x, P, n, 0, Phi if transition else None
         Phi = Phi if transition else None
+        if pieces == 0:
+            return x, P, n, 0, Phi
         if not self.cfg.allow_reverse and x[3] < 0.0 and P[3, 3] < 1.0:
             x[3] = 0.0  # state projection onto v >= 0 (covariance kept), once the speed is known to 1 m/s
         return x, 0.5 * (P + P.T), n, n_gaps, Phi
