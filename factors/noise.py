@@ -57,10 +57,11 @@ def _m_estimator(robust: str, k: float) -> gtsam.noiseModel.mEstimator.Base:
 
 
 def world_to_tangent(R_world_body: np.ndarray) -> np.ndarray:
-    """``A = blockdiag(R, R)``, shape (6, 6): maps a body tangent vector [omega, v] to world-aligned axes."""
-    A = np.zeros((6, 6))
-    A[:3, :3] = R_world_body
-    A[3:, 3:] = R_world_body
+    """``A = blockdiag(R, R)``, shape (..., 6, 6): maps a body tangent vector [omega, v] to world-aligned axes."""
+    R = np.asarray(R_world_body, np.float64)
+    A = np.zeros(R.shape[:-2] + (6, 6))
+    A[..., :3, :3] = R
+    A[..., 3:, 3:] = R
     return A
 
 
@@ -97,10 +98,6 @@ def xy_yaw_cov_of_pose_cov(cov_pose: np.ndarray, R_world_body: np.ndarray) -> np
         cov_pose: marginal covariance of a Pose3 in its tangent space [omega, v] (GTSAM order), shape (..., 6, 6).
         R_world_body: the pose's rotation, shape (..., 3, 3).
     """
-    R = np.asarray(R_world_body, np.float64)
-    J = np.zeros(R.shape[:-2] + (3, 6))  # the rows XY_YAW_ROWS of world_to_tangent(R)
-    J[..., 0, 3:] = R[..., 0, :]
-    J[..., 1, 3:] = R[..., 1, :]
-    J[..., 2, :3] = R[..., 2, :]
+    J = world_to_tangent(R_world_body)[..., list(XY_YAW_ROWS), :]
     C = J @ np.asarray(cov_pose) @ np.swapaxes(J, -1, -2)
     return 0.5 * (C + np.swapaxes(C, -1, -2))

@@ -40,6 +40,7 @@ __all__ = [
     "DatasetResult",
     "SUMMARY_KEYS",
     "find_drives",
+    "drive_name",
     "dataset_tasks",
     "run_drive_task",
     "run_dataset",
@@ -88,8 +89,7 @@ class DriveTask:
 
     @property
     def name(self) -> str:
-        """The drive's name: its folder's, and ``_<sequence>`` for one sequence of a KITTI-360 root."""
-        return Path(self.drive).name + (f"_{self.sequence}" if self.sequence else "")
+        return drive_name(self.drive, self.sequence)
 
 
 @dataclass(frozen=True)
@@ -198,6 +198,11 @@ def find_drives(paths: Sequence[str | Path]) -> list[tuple[str, str | None]]:
     return out
 
 
+def drive_name(drive: str | Path, sequence: str | None = None) -> str:
+    """A drive's name in a dataset: its folder's, and ``_<sequence>`` for one sequence of a KITTI-360 root."""
+    return Path(drive).name + (f"_{sequence}" if sequence else "")
+
+
 def _layout(path: Path) -> str | None:
     """The drive layout of a folder, or None when it is not a drive."""
     from geoloc.io.drive import detect_layout
@@ -255,7 +260,7 @@ def dataset_tasks(
     drives = find_drives(paths)
     tasks, seen = [], {}
     for drive, sequence in drives:
-        name = DriveTask(drive, sequence, "", "", cfg).name
+        name = drive_name(drive, sequence)
         if name in seen:
             raise ValueError(f"two drives named {name!r} ({seen[name]} and {drive}): their folders would collide")
         seen[name] = drive
