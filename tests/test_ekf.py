@@ -7,6 +7,7 @@ from imu_drift import drift_is_consistent, drift_ratio, planar_drift_cov, scaled
 from geoloc.config import load_config
 from geoloc.estimation.ekf import EkfConfig, EkfEstimator, ImuOnlyEkf, chi2_quantile, ctra_step
 from geoloc.estimation.interface import InitialState, run_estimator
+from geoloc.geometry import wrap_angle_rad
 from geoloc.metrics import evaluate_trajectory
 from geoloc.sim.imu import ImuNoiseConfig, simulate_imu
 from geoloc.sim.measurements import simulate_pose_measurements
@@ -325,3 +326,38 @@ def test_the_compiled_propagation_equals_ctra_step_and_the_covariance_products()
         np.testing.assert_allclose(x, states[-1], rtol=1e-13, atol=1e-12)
         np.testing.assert_allclose(P, P_ref, rtol=1e-11, atol=1e-15)
         np.testing.assert_allclose(Phi, Phi_ref if transition else np.eye(6), rtol=1e-12, atol=1e-14)
+
+
+def test_the_compiled_update_equals_the_joseph_form_and_gates():
+    """ctra_kernel.measurement_update against numpy: innovation (yaw wrapped), S = P[:d, :d] + R, the squared
+    Mahalanobis distance, K = P H^T S^-1, x + K y (yaw wrapped), (I - K H) P (I - K H)^T + K R K^T; a pose and a
+    position; over the gate nothing changes."""
+    from geoloc.estimation import ctra_kernel
+
+    rng = np.random.default_rng(5)
+    for d in (3, 2):
+        for _ in range(20):
+            x = np.array([*rng.normal(size=2) * 5, rng.uniform(-np.pi, np.pi), 8.0, 0.01, -0.05])
+            A = rng.normal(size=(6, 6))
+            P = A @ A.T * rng.uniform(0.01, 1.0)
+            B = rng.normal(size=(d, d))
+            R = B @ B.T * 0.1 + np.eye(d) * 0.01
+            z = x[:d] + rng.normal(size=d)
+            if d == 3:
+                z[2] = wrap_angle_rad(z[2] + 6.0)  # across the +-pi seam
+            y = z - x[:d]
+            if d == 3:
+                y[2] = wrap_angle_rad(y[2])
+            S_inv = np.linalg.inv(P[:d, :d] + R)
+            K = P[:, :d] @ S_inv
+            IKH = np.eye(6)
+            IKH[:, :d] -= K
+            x_ref = x + K @ y
+            x_ref[2] = wrap_angle_rad(x_ref[2])
+            P_ref = IKH @ P @ IKH.T + K @ R @ K.T
+            d2, ok, x1, P1 = ctra_kernel.measurement_update(x, P, z, R, np.inf)
+            assert ok and d2 == pytest.approx(float(y @ S_inv @ y), rel=1e-10)
+            np.testing.assert_allclose(x1, x_ref, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(P1, P_ref, rtol=1e-9, atol=1e-12 * np.abs(P).max())
+            d2, ok, x2, P2 = ctra_kernel.measurement_update(x, P, z, R, 0.5 * d2)
+            assert not ok and x2 is x and P2 is P

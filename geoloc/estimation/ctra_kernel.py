@@ -1,11 +1,12 @@
-"""The EKF's CTRA propagation, compiled (numba; equations: docs/ekf.md): :func:`ctra_pieces` (the states and
-Jacobians of consecutive pieces, behind :func:`geoloc.estimation.ekf.ctra_step`) and :func:`propagate` (one
-epoch's IMU pieces with the covariance and the transition accumulated in the same loop). Python and numpy spent
-about 0.4 ms a step on these 6 x 6 products; compiled they take a few microseconds, which is what batch
-smoothing's gated start (an EKF run alongside) waits for on long drives.
+"""The EKF's compiled kernels (numba; equations: docs/ekf.md): :func:`ctra_pieces` (the CTRA states and Jacobians
+of consecutive pieces, behind :func:`geoloc.estimation.ekf.ctra_step`), :func:`propagate` (one epoch's IMU pieces
+with the covariance and the transition accumulated in the same loop) and :func:`measurement_update` (the gated
+Joseph-form update by a planar pose). Python and numpy spent about 0.4 ms a step on these small products; compiled
+they take a few microseconds, which is what batch smoothing's gated start (an EKF run alongside) waits for on long
+drives.
 
-The covariance products equal numpy's to rounding (tests/test_ekf.py), not bit for bit: their sums run in another
-order than BLAS's.
+The products equal numpy's to rounding (tests/test_ekf.py), not bit for bit: their sums run in another order than
+BLAS's.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["propagate", "ctra_pieces"]
+__all__ = ["propagate", "ctra_pieces", "measurement_update"]
 
 _N = 6
 
@@ -191,3 +192,80 @@ def propagate(
                    FP)  # fmt: skip
             pieces += 1
     return x, P, Phi, pieces, gaps
+
+
+@numba.njit(cache=True)
+def _inverse_small(S: np.ndarray) -> np.ndarray:
+    """The inverse of a 2 x 2 or 3 x 3 matrix (adjugate over determinant; the update's S is positive definite)."""
+    out = np.empty_like(S)
+    if S.shape[0] == 2:
+        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+        out[0, 0], out[0, 1] = S[1, 1] / det, -S[0, 1] / det
+        out[1, 0], out[1, 1] = -S[1, 0] / det, S[0, 0] / det
+        return out
+    for i in range(3):
+        for j in range(3):  # cofactor of S[j, i]
+            r0, r1 = (j + 1) % 3, (j + 2) % 3
+            c0, c1 = (i + 1) % 3, (i + 2) % 3
+            out[i, j] = S[r0, c0] * S[r1, c1] - S[r0, c1] * S[r1, c0]
+    det = S[0, 0] * out[0, 0] + S[0, 1] * out[1, 0] + S[0, 2] * out[2, 0]
+    return out / det
+
+
+@numba.njit(cache=True)
+def measurement_update(
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, gate_d2: float
+) -> tuple[float, bool, np.ndarray, np.ndarray]:
+    """The EKF's update by a planar pose or position measurement (``h(x) = x[:d]``), gated, Joseph form.
+
+    Args:
+        x: the state, shape (6,) (ekf.STATE_NAMES; x, y, yaw first).
+        P: its covariance, shape (6, 6).
+        z: the measurement (x_m, y_m[, yaw_rad]) in the world frame, shape (d,), d = 2 or 3.
+        R: its covariance, shape (d, d).
+        gate_d2: the largest squared Mahalanobis distance accepted (``inf``: no gate).
+
+    Returns:
+        (squared Mahalanobis distance of the innovation, accepted, the state and covariance after: new arrays
+        when accepted, ``x`` and ``P`` themselves when not). The yaw of the innovation and of the state after is
+        wrapped to [-pi, pi).
+    """
+    d = z.shape[0]
+    y = np.empty(d)
+    for i in range(d):
+        y[i] = z[i] - x[i]
+    if d == 3:
+        y[2] = (y[2] + math.pi) % (2.0 * math.pi) - math.pi
+    S_inv = _inverse_small(P[:d, :d] + R)
+    d2 = 0.0
+    for i in range(d):
+        for j in range(d):
+            d2 += y[i] * S_inv[i, j] * y[j]
+    if d2 > gate_d2:
+        return d2, False, x, P
+    K = np.zeros((_N, d))  # P H^T S^-1, H = [I_d 0]
+    for i in range(_N):
+        for j in range(d):
+            for m in range(d):
+                K[i, j] += P[i, m] * S_inv[m, j]
+    x_new = x.copy()
+    for i in range(_N):
+        for j in range(d):
+            x_new[i] += K[i, j] * y[j]
+    x_new[2] = (x_new[2] + math.pi) % (2.0 * math.pi) - math.pi
+    IKH = np.eye(_N)
+    IKH[:, :d] -= K
+    A = np.empty((_N, _N))
+    _mul(IKH, P, A, False)
+    P_new = np.empty((_N, _N))
+    _mul(A, IKH, P_new, True)
+    KR = np.zeros((_N, d))
+    for i in range(_N):
+        for j in range(d):
+            for m in range(d):
+                KR[i, j] += K[i, m] * R[m, j]
+    for i in range(_N):
+        for j in range(_N):
+            for m in range(d):
+                P_new[i, j] += KR[i, m] * K[j, m]
+    return d2, True, x_new, P_new

@@ -25,7 +25,7 @@ from typing import ClassVar
 import numpy as np
 
 from geoloc.estimation import ctra_kernel
-from geoloc.estimation.gating import chi2_quantile, innovation
+from geoloc.estimation.gating import chi2_quantile
 from geoloc.estimation.interface import Estimator, InitialState, PendingMotion, StateEstimate, Trajectory
 from geoloc.estimation.registry import EstimatorSpec
 from geoloc.geometry import T_from_xy_yaw, wrap_angle_rad, yaw_of_R
@@ -315,13 +315,11 @@ class EkfEstimator(Estimator):
 
     def _update(self, m: PoseMeasurement) -> None:
         d = 3 if m.has_yaw else 2
-        y = innovation(m, self._x[:3])
-        P = self._P
-        S = P[:d, :d] + m.cov
-        S_inv = np.linalg.inv(S)
-        d2 = float(y @ S_inv @ y)
+        gate_d2 = self._gate[d] if self.cfg.gate else math.inf
+        z, R = np.asarray(m.z, np.float64), np.asarray(m.cov, np.float64)
+        d2, accepted, x, P = ctra_kernel.measurement_update(self._x, self._P, z, R, gate_d2)
         self.nis.append(d2)
-        if self.cfg.gate and d2 > self._gate[d]:
+        if not accepted:
             self.stats["rejected"] += 1
             self.rejected_t_s.append(m.t_s)
             log.debug("%s: measurement at t=%.3f s rejected (Mahalanobis^2 %.1f)", self.name, m.t_s, d2)
@@ -329,12 +327,7 @@ class EkfEstimator(Estimator):
                 self._reset_to(m)
             return
         self._t_accepted = m.t_s
-        K = P[:, :d] @ S_inv
-        self._x = self._x + K @ y
-        self._x[2] = wrap_angle_rad(self._x[2])
-        IKH = np.eye(_N)
-        IKH[:, :d] -= K
-        self._P = IKH @ P @ IKH.T + K @ m.cov @ K.T  # Joseph form
+        self._x, self._P = x, P
         self.stats["updates"] += 1
 
     def _update_motion(self, motion: RelativeMotion) -> None:
