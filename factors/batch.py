@@ -38,6 +38,8 @@ INITIALIZATIONS = ("gated_ekf", "measurements")
 #: batch.optimizer values
 OPTIMIZERS = ("lm", "gnc")
 
+_ZERO_BIAS = gtsam.imuBias.ConstantBias()  # immutable
+
 #: the second-pass hook: smoothed trajectory -> the new measurements (each at an existing epoch time)
 Remeasure = Callable[[Trajectory], Sequence[PoseMeasurement]]
 
@@ -157,7 +159,7 @@ class BatchSmoother(Estimator):
         t_s = float(t_s)
         if t_s <= self._t_s[-1]:
             raise ValueError(f"batch epoch at t={t_s:.6f} s is not after the previous one ({self._t_s[-1]:.6f} s)")
-        pim = self._builder.new_pim(gtsam.imuBias.ConstantBias())
+        pim = self._builder.new_pim(_ZERO_BIAS)
         self._imu.integrate_to(pim, t_s)
         predicted = self._guess[-1].predict(pim, t_s)
         self._causal.append(predicted.to_state(None))
@@ -374,26 +376,22 @@ class BatchSmoother(Estimator):
         return sum(m is not None for m in self._measurements)
 
 
-def _level(T_world_body: np.ndarray, velocity_world_mps: np.ndarray, z_ref_m: float):
-    """The start's height at the height prior's reference and no vertical velocity.
+def _level(T_world_body: np.ndarray, velocity_world_mps: np.ndarray, z_ref_m: float) -> None:
+    """Sets the start's height to the height prior's reference and its vertical velocity to zero, in place.
 
     Nothing planar observes them (the measurements, the EKF), so the prediction chained from epoch to epoch
     integrates the IMU's vertical error twice: over a 1,000 s drive its height drifts by far more than the height
     prior's sigma, and LM spent 58 of its 62 iterations on 10,001 poses pulling the vertical channel back (3 with
     the levelled start, the same solution; benchmarks/bench_estimator_speed.py)."""
-    T = np.array(T_world_body, np.float64)
-    v = np.array(velocity_world_mps, np.float64)
-    T[2, 3], v[2] = z_ref_m, 0.0
-    return T, v
+    T_world_body[2, 3], velocity_world_mps[2] = z_ref_m, 0.0
 
 
 def _snap_to_state(predicted: NavEstimate, state: StateEstimate, z_ref_m: float) -> NavEstimate:
     """The initial value at an epoch: the prediction moved to a planar state (x, y, yaw, horizontal velocity),
     levelled (:func:`_level`)."""
     T = with_xy_yaw(predicted.pose_world_body.matrix(), *state.xy_yaw)
-    v = np.asarray(predicted.velocity_world_mps, np.float64).copy()
-    v[:2] = state.velocity_world_mps[:2]
-    T, v = _level(T, v, z_ref_m)
+    v = np.array([state.velocity_world_mps[0], state.velocity_world_mps[1], 0.0])
+    _level(T, v, z_ref_m)
     return NavEstimate(predicted.t_s, gtsam.Pose3(T), v, predicted.bias)
 
 
@@ -403,5 +401,6 @@ def _snap(predicted: NavEstimate, measurement: PoseMeasurement | None, z_ref_m: 
     T = predicted.pose_world_body.matrix()
     if measurement is not None:
         T = with_xy_yaw(T, *measurement.xy_m, measurement.yaw_rad)
-    T, v = _level(T, predicted.velocity_world_mps, z_ref_m)
+    v = np.array(predicted.velocity_world_mps, np.float64)
+    _level(T, v, z_ref_m)
     return NavEstimate(predicted.t_s, gtsam.Pose3(T), v, predicted.bias)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 
 import gtsam
+import numba
 import numpy as np
 
 from factors.config import ImuPreintegrationConfig
@@ -102,17 +103,9 @@ class ImuBuffer:
         f = int(np.searchsorted(self._t[:k], cursor, side="right"))  # samples up to the cursor are only held
         if f > 0:
             held = (self._t[f - 1], self._acc[f - 1], self._gyr[f - 1])
-        if k > f:  # one piece per sample, from the cursor or the previous sample, all at once
+        if k > f:  # one piece per sample, from the cursor or the previous sample
             t = self._t[f:k]
-            t_from = np.concatenate([[cursor], t[:-1]])
-            t_held = np.concatenate([[held[0]], t[:-1]])
-            dt = t - t_from
-            span = t - t_held
-            a = np.ones_like(span)
-            np.divide(0.5 * (t_from + t) - t_held, span, out=a, where=span > 0)
-            b = 1 - a
-            acc = b[:, None] * np.concatenate([held[1][None], self._acc[f : k - 1]]) + a[:, None] * self._acc[f:k]
-            gyr = b[:, None] * np.concatenate([held[2][None], self._gyr[f : k - 1]]) + a[:, None] * self._gyr[f:k]
+            acc, gyr, dt = _midpoint_readings(t, self._acc[f:k], self._gyr[f:k], cursor, *held)
             if consume:
                 for g in np.flatnonzero(dt > self.max_gap_s):
                     log.warning("IMU gap of %.3f s before t=%.6f s: bridged by interpolation", dt[g], t[g])
@@ -130,3 +123,32 @@ class ImuBuffer:
             self._cursor_s = max(cursor, float(t_s))
             self._held = held
             self._t, self._acc, self._gyr = self._t[k:], self._acc[k:], self._gyr[k:]
+
+
+@numba.njit(cache=True)
+def _midpoint_readings(t_s, acc, gyr, cursor_s, held_t_s, held_acc, held_gyr):
+    """The pieces up to each sample: from the cursor (the first) or the previous sample, the reading at the piece's
+    midpoint interpolated between the reading before (the held sample for the first) and the sample's.
+
+    Args:
+        t_s: the samples' times, after the cursor, shape (m,); acc, gyr: their readings, shape (m, 3).
+        cursor_s: the time integrated up to; held_t_s, held_acc, held_gyr: the sample held there (at or before it).
+
+    Returns:
+        (accelerations (m, 3), angular rates (m, 3), lengths (m,)) of the pieces.
+    """
+    m = len(t_s)
+    acc_out, gyr_out, dt = np.empty((m, 3)), np.empty((m, 3)), np.empty(m)
+    for i in range(m):
+        t_from = cursor_s if i == 0 else t_s[i - 1]
+        t_held = held_t_s if i == 0 else t_s[i - 1]
+        dt[i] = t_s[i] - t_from
+        span = t_s[i] - t_held
+        a = (0.5 * (t_from + t_s[i]) - t_held) / span if span > 0 else 1.0
+        b = 1 - a
+        for j in range(3):
+            acc_before = held_acc[j] if i == 0 else acc[i - 1, j]
+            gyr_before = held_gyr[j] if i == 0 else gyr[i - 1, j]
+            acc_out[i, j] = b * acc_before + a * acc[i, j]
+            gyr_out[i, j] = b * gyr_before + a * gyr[i, j]
+    return acc_out, gyr_out, dt

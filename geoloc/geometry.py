@@ -152,6 +152,8 @@ def T_from_xy_yaw(x_m, y_m, yaw_rad, z_m=0.0) -> np.ndarray:
 
 def xy_yaw_of_T(T_world_body: np.ndarray) -> np.ndarray:
     """The planar pose (x_m, y_m, yaw_rad) of SE(3) transforms, shape (..., 3)."""
+    if T_world_body.ndim == 2:  # one pose (hot in the estimators): the same values without the stacking
+        return np.array([T_world_body[0, 3], T_world_body[1, 3], yaw_of_R(T_world_body[:3, :3])])
     return np.stack([T_world_body[..., 0, 3], T_world_body[..., 1, 3], yaw_of_R(T_world_body[..., :3, :3])], axis=-1)
 
 
