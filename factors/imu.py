@@ -126,7 +126,15 @@ class ImuBuffer:
 
 
 @numba.njit(cache=True)
-def _midpoint_readings(t_s, acc, gyr, cursor_s, held_t_s, held_acc, held_gyr):
+def _midpoint_readings(
+    t_s: np.ndarray,
+    acc: np.ndarray,
+    gyr: np.ndarray,
+    cursor_s: float,
+    held_t_s: float,
+    held_acc: np.ndarray,
+    held_gyr: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The pieces up to each sample: from the cursor (the first) or the previous sample, the reading at the piece's
     midpoint interpolated between the reading before (the held sample for the first) and the sample's.
 
