@@ -5,11 +5,20 @@
 
 from __future__ import annotations
 
+from geoloc.estimation.registry import estimator_names, get_spec
 from geoloc.experiment.configs import RunConfigs
 from geoloc.experiment.report import format_tables
 from runners._argtypes import IntermixedParser
 
-__all__ = ["add_common_arguments", "overrides_of", "run_command"]
+__all__ = [
+    "add_common_arguments",
+    "add_profile_and_overrides",
+    "add_loop_arguments",
+    "add_estimators_argument",
+    "estimators_of",
+    "overrides_of",
+    "run_command",
+]
 
 
 def add_common_arguments(parser) -> None:
@@ -19,6 +28,12 @@ def add_common_arguments(parser) -> None:
     parser.add_argument("--out", required=True, metavar="OUT", help="output folder (created if needed)")
     parser.add_argument("--sequence", default=None, help="KITTI-360 sequence (when DRIVE is a KITTI-360 root)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_profile_and_overrides(parser)
+    add_loop_arguments(parser)
+
+
+def add_profile_and_overrides(parser) -> None:
+    """--profile, the positional ``key=value`` overrides and --set (read them with :func:`overrides_of`)."""
     parser.add_argument(
         "--profile",
         default=None,
@@ -37,6 +52,11 @@ def add_common_arguments(parser) -> None:
     parser.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", dest="set_overrides", help="a config override"
     )
+
+
+def add_loop_arguments(parser, replays: bool = True) -> None:
+    """The registration options of a closed loop: --registration, --tiles, --model, --method, --no-second-pass and,
+    with ``replays``, --registrations and --odometry (an earlier loop's measurements)."""
     loop = parser.add_argument_group("registration in the loop (drives with images, lidar and aerial tiles)")
     loop.add_argument(
         "--registration",
@@ -52,6 +72,8 @@ def add_common_arguments(parser) -> None:
     loop.add_argument(
         "--no-second-pass", action="store_true", help="batch: no re-registration around the smoothed trajectory"
     )
+    if not replays:
+        return
     loop.add_argument(
         "--registrations",
         default=None,
@@ -66,6 +88,22 @@ def add_common_arguments(parser) -> None:
         help="with --registrations: that loop's lidar odometry (OUT/registrations/odometry_<loop>.csv), as relative "
         "motions for the estimators that take them",
     )
+
+
+def add_estimators_argument(parser) -> None:
+    """--estimators: a comma-separated subset of the registered estimators (default: all)."""
+    names = estimator_names()
+    parser.add_argument(
+        "--estimators", default=",".join(names), help=f"comma-separated subset (default {','.join(names)})"
+    )
+
+
+def estimators_of(args) -> list[str]:
+    """The names of --estimators, each checked (an unknown name: an error listing the registered ones)."""
+    names = [n.strip() for n in args.estimators.split(",") if n.strip()]
+    for n in names:
+        get_spec(n)
+    return names
 
 
 def overrides_of(args) -> list[str]:

@@ -3,9 +3,9 @@ iSAM2, batch); prints the table, writes OUT/comparison.json, OUT/<estimator>.tum
 
 from __future__ import annotations
 
-from geoloc.estimation.registry import estimator_names, get_spec
+from geoloc.estimation.registry import estimator_names
 from geoloc.experiment.configs import load_run_configs
-from runners._estimators import add_common_arguments, overrides_of, run_command
+from runners._estimators import add_common_arguments, add_estimators_argument, estimators_of, overrides_of, run_command
 
 
 def register(subparsers) -> None:
@@ -27,14 +27,12 @@ def register(subparsers) -> None:
         metavar="NAME=FILE",
         help=f"config file of one estimator ({', '.join(names)}); repeatable",
     )
-    p.add_argument("--estimators", default=",".join(names), help=f"comma-separated subset (default {','.join(names)})")
+    add_estimators_argument(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    names = [n.strip() for n in args.estimators.split(",") if n.strip()]
-    for n in names:
-        get_spec(n)  # an unknown name: an error listing the registered ones
+    names = estimators_of(args)
     files: dict[str, str] = {}
     for item in args.config:
         name, sep, path = item.partition("=")

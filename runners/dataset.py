@@ -6,9 +6,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from geoloc.estimation.registry import estimator_names, get_spec
 from geoloc.experiment.configs import load_run_configs
 from runners._argtypes import IntermixedParser
+from runners._estimators import (
+    add_estimators_argument,
+    add_loop_arguments,
+    add_profile_and_overrides,
+    estimators_of,
+    overrides_of,
+)
 
 
 def register(subparsers) -> None:
@@ -28,16 +34,10 @@ def register(subparsers) -> None:
                    "0: one drive after another in this process, no Dask)")  # fmt: skip
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a running Dask scheduler "
                    "(tcp://HOST:8786): its workers run the drives (they must see DRIVE and OUT)")  # fmt: skip
-    names = estimator_names()
-    p.add_argument("--estimators", default=",".join(names), help=f"comma-separated subset (default {','.join(names)})")
-    p.add_argument("--profile", default=None, metavar="NAME|FILE", help="settings for a kind of drive")
-    p.add_argument("--registration", choices=("auto", "loop", "drive"), default="auto", help="as geoloc compare's")
-    p.add_argument("--tiles", default=None, metavar="DIR", help="aerial tile folder (default DRIVE/aerial)")
-    p.add_argument("--model", default=None, metavar="PATH|untrained", help="registration model (default: shipped)")
-    p.add_argument("--method", choices=("learned", "ncc"), default="learned", help="registration method")
-    p.add_argument("--no-second-pass", action="store_true", help="batch: no re-registration around its trajectory")
     p.add_argument("--torch-threads", type=int, default=1, help="torch threads per drive (default 1)")
-    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, as geoloc compare's")
+    add_estimators_argument(p)
+    add_profile_and_overrides(p)
+    add_loop_arguments(p, replays=False)
     p.set_defaults(func=run)
 
 
@@ -47,10 +47,7 @@ def run(args) -> int:
     from geoloc.experiment.dataset import dataset_tasks, format_summary, run_dataset
     from geoloc.io.atomic import write_json_atomic
 
-    names = [n.strip() for n in args.estimators.split(",") if n.strip()]
-    for n in names:
-        get_spec(n)  # an unknown name: an error listing the registered ones
-    cfg = load_run_configs(names, args.overrides, args.profile)
+    cfg = load_run_configs(estimators_of(args), overrides_of(args), args.profile)
     tasks = dataset_tasks(args.drives, cfg, args.out, mode=args.registration, tiles=args.tiles, model=args.model,
                           method=args.method, second_pass=not args.no_second_pass,
                           torch_threads=args.torch_threads)  # fmt: skip
