@@ -24,9 +24,10 @@ from factors.config import BatchEstimatorConfig
 from factors.graph import GraphBuilder, NavEstimate, X, insert_state, state_from_values
 from factors.imu import ImuBuffer
 from factors.noise import xy_yaw_cov_of_pose_cov
+from geoloc.estimation.gating import mahalanobis2_many
 from geoloc.estimation.interface import Estimator, InitialState, PendingMotion, StateEstimate, Trajectory
 from geoloc.estimation.registry import build, get_spec
-from geoloc.geometry import with_xy_yaw, wrap_angle_rad, xy_yaw_of_T
+from geoloc.geometry import with_xy_yaw, xy_yaw_of_T
 from geoloc.types import ImuSamples, PoseMeasurement, RelativeMotion
 
 __all__ = ["BatchSmoother", "BatchResult", "Remeasure"]
@@ -358,14 +359,12 @@ class BatchSmoother(Estimator):
                 out.add(k)
             elif mcfg.robust != "none":
                 tested[3 if m.has_yaw else 2].append(k)
-        for d, ks in tested.items():
+        for ks in tested.values():
             if not ks:
                 continue
-            y = np.stack([np.asarray(self._measurements[k].z, np.float64) for k in ks]) - xy_yaw[ks, :d]
-            if d == 3:
-                y[:, 2] = wrap_angle_rad(y[:, 2])
-            S = np.stack([np.asarray(self._measurements[k].cov, np.float64) for k in ks]) * mcfg.cov_scale
-            d2 = np.einsum("ki,ki->k", y, np.linalg.solve(S, y[:, :, None])[:, :, 0])
+            z = np.stack([np.asarray(self._measurements[k].z, np.float64) for k in ks])
+            cov = np.stack([np.asarray(self._measurements[k].cov, np.float64) for k in ks]) * mcfg.cov_scale
+            d2 = mahalanobis2_many(z, xy_yaw[ks], cov)
             out.update(k for k, v in zip(ks, d2, strict=True) if v > mcfg.robust_k**2)
         times = [self._measurements[k].t_s for k in sorted(out)]
         if times:

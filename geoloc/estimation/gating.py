@@ -14,7 +14,7 @@ import numpy as np
 from geoloc.geometry import wrap_angle_rad
 from geoloc.types import PoseMeasurement
 
-__all__ = ["chi2_quantile", "innovation", "mahalanobis2"]
+__all__ = ["chi2_quantile", "innovation", "innovations", "mahalanobis2", "mahalanobis2_many"]
 
 
 def innovation(m: PoseMeasurement, xy_yaw: np.ndarray) -> np.ndarray:
@@ -24,10 +24,20 @@ def innovation(m: PoseMeasurement, xy_yaw: np.ndarray) -> np.ndarray:
         m: the measurement (world frame).
         xy_yaw: the state's (x_m, y_m, yaw_rad) in the world frame, shape (3,).
     """
-    d = 3 if m.has_yaw else 2
-    y = np.asarray(m.z, np.float64) - np.asarray(xy_yaw, np.float64)[:d]
+    return innovations(np.asarray(m.z, np.float64), xy_yaw)
+
+
+def innovations(z: np.ndarray, xy_yaw: np.ndarray) -> np.ndarray:
+    """``z - xy_yaw[..., :d]`` with the yaw component wrapped, shape (..., d).
+
+    Args:
+        z: measurements (x_m, y_m[, yaw_rad]) in the world frame, shape (..., d), d = 3 with yaw, 2 without.
+        xy_yaw: the states' (x_m, y_m, yaw_rad) in the world frame, shape (..., 3).
+    """
+    d = z.shape[-1]
+    y = np.asarray(z, np.float64) - np.asarray(xy_yaw, np.float64)[..., :d]
     if d == 3:
-        y[2] = wrap_angle_rad(y[2])
+        y[..., 2] = wrap_angle_rad(y[..., 2])
     return y
 
 
@@ -36,6 +46,18 @@ def mahalanobis2(m: PoseMeasurement, xy_yaw: np.ndarray, cov: np.ndarray) -> flo
     covariance plus the measurement's)."""
     y = innovation(m, xy_yaw)
     return float(y @ np.linalg.solve(cov, y))
+
+
+def mahalanobis2_many(z: np.ndarray, xy_yaw: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Squared Mahalanobis distances of :func:`innovations`, shape (K,).
+
+    Args:
+        z: measurements of one kind (all with yaw, or all without), shape (K, d).
+        xy_yaw: the states', shape (K, 3).
+        cov: the covariances, shape (K, d, d).
+    """
+    y = innovations(z, xy_yaw)
+    return np.einsum("ki,ki->k", y, np.linalg.solve(cov, y[:, :, None])[:, :, 0])
 
 
 def _chi2_cdf(x: float, dof: int) -> float:
