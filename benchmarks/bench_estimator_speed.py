@@ -57,7 +57,6 @@ from geoloc.estimation.registry import build  # noqa: E402
 from geoloc.experiment import StartConfig, prepare_inputs  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.metrics import evaluate_trajectory  # noqa: E402
-from geoloc.types import ImuSamples  # noqa: E402
 
 WINDOW = 500  # updates on each side of the step of interest
 HISTORIES = (2000, 5000, 8000)  # steps behind the late window of the smoothers started later
@@ -113,9 +112,8 @@ def restarted(inputs, i0: int):
     if inputs.initial.velocity_world_mps is not None:
         vel = (gt.T_world_body[j + 1, :3, 3] - gt.T_world_body[j, :3, 3]) / (gt.t_s[j + 1] - gt.t_s[j])
     initial = replace(inputs.initial, T_world_body=gt.T_world_body[j], velocity_world_mps=vel)
-    imu = inputs.imu
-    keep = slice(max(int(np.searchsorted(imu.t_s, t0, side="right")) - 1, 0), None)  # from the sample held at t0
-    imu = ImuSamples(imu.t_s[keep], imu.accel_mps2[keep], imu.gyro_radps[keep])
+    i_imu = max(int(np.searchsorted(inputs.imu.t_s, t0, side="right")) - 1, 0)  # from the sample held at t0
+    imu = inputs.imu.rows(i_imu, len(inputs.imu))
     return replace(inputs, imu=imu, measurements=inputs.measurements[i0:], initial=initial, t0_s=t0)
 
 

@@ -214,7 +214,7 @@ def _inverse_small(S: np.ndarray) -> np.ndarray:
 
 @numba.njit(cache=True)
 def measurement_update(
-    x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray, gate_d2: float
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, cov_z: np.ndarray, gate_d2: float
 ) -> tuple[float, bool, np.ndarray, np.ndarray]:
     """The EKF's update by a planar pose or position measurement (``h(x) = x[:d]``), gated, Joseph form.
 
@@ -222,7 +222,7 @@ def measurement_update(
         x: the state, shape (6,) (ekf.STATE_NAMES; x, y, yaw first).
         P: its covariance, shape (6, 6).
         z: the measurement (x_m, y_m[, yaw_rad]) in the world frame, shape (d,), d = 2 or 3.
-        R: its covariance, shape (d, d).
+        cov_z: its covariance, shape (d, d).
         gate_d2: the largest squared Mahalanobis distance accepted (``inf``: no gate).
 
     Returns:
@@ -236,7 +236,7 @@ def measurement_update(
         y[i] = z[i] - x[i]
     if d == 3:
         y[2] = (y[2] + math.pi) % (2.0 * math.pi) - math.pi
-    S_inv = _inverse_small(P[:d, :d] + R)
+    S_inv = _inverse_small(P[:d, :d] + cov_z)
     d2 = 0.0
     for i in range(d):
         for j in range(d):
@@ -263,7 +263,7 @@ def measurement_update(
     for i in range(_N):
         for j in range(d):
             for m in range(d):
-                KR[i, j] += K[i, m] * R[m, j]
+                KR[i, j] += K[i, m] * cov_z[m, j]
     for i in range(_N):
         for j in range(_N):
             for m in range(d):

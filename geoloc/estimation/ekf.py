@@ -316,8 +316,8 @@ class EkfEstimator(Estimator):
     def _update(self, m: PoseMeasurement) -> None:
         d = 3 if m.has_yaw else 2
         gate_d2 = self._gate[d] if self.cfg.gate else math.inf
-        z, R = np.asarray(m.z, np.float64), np.asarray(m.cov, np.float64)
-        d2, accepted, x, P = ctra_kernel.measurement_update(self._x, self._P, z, R, gate_d2)
+        z, cov_z = np.asarray(m.z, np.float64), np.asarray(m.cov, np.float64)
+        d2, accepted, x, P = ctra_kernel.measurement_update(self._x, self._P, z, cov_z, gate_d2)
         self.nis.append(d2)
         if not accepted:
             self.stats["rejected"] += 1
