@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import resource
 import sys
 import time
 from pathlib import Path
@@ -32,6 +31,7 @@ from geoloc.aerial import TileSource  # noqa: E402
 from geoloc.geo import LocalFrame  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.io.drive import open_drive  # noqa: E402
+from geoloc.memory import peak_rss_mb  # noqa: E402
 from geoloc.model.drive_registration import draw_prior, register_drive  # noqa: E402
 from geoloc.model.grid import splat_rotations  # noqa: E402
 from geoloc.model.lifting import lift_features, prepare_ground  # noqa: E402
@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     parts = time_frames(model, drive, tiles, args.frames)
     fft = fft_vs_direct(model.cfg)
     train = training_speed(work, root.name, args.train_steps)
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    peak_mb = peak_rss_mb()
 
     print(f"machine: {cpu_name()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}")
     print(f"registration of {e2e['frames']} frames of {root.name}, end to end (geoloc register's loop): "

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from geoloc.experiment.configs import RunConfigs
+from geoloc.memory import peak_rss_mb
 
 __all__ = [
     "DriveTask",
@@ -310,10 +311,10 @@ def run_drive_task(task: DriveTask) -> DriveOutcome:
         text = " ".join(str(e).split())
         log.error("%s: failed: %s: %s", task.name, type(e).__name__, text)
         return DriveOutcome(task.name, task.out_dir, "failed", time.perf_counter() - t0,
-                            error=f"{type(e).__name__}: {text}", worker=worker, peak_rss_mb=_peak_rss_mb(),
+                            error=f"{type(e).__name__}: {text}", worker=worker, peak_rss_mb=peak_rss_mb(),
                             cpu_s=time.process_time() - c0)  # fmt: skip
     return DriveOutcome(task.name, task.out_dir, "done", time.perf_counter() - t0, _rows(result), res.mode,
-                        worker=worker, peak_rss_mb=_peak_rss_mb(), cpu_s=time.process_time() - c0)  # fmt: skip
+                        worker=worker, peak_rss_mb=peak_rss_mb(), cpu_s=time.process_time() - c0)  # fmt: skip
 
 
 def _run_into_folder(task: DriveTask) -> tuple:
@@ -331,24 +332,6 @@ def _run_into_folder(task: DriveTask) -> tuple:
         folder.commit({"drive": task.drive, "sequence": task.sequence, "dataset_key": task.key,
                        "registration": res.mode})  # fmt: skip
     return res, result
-
-
-def _peak_rss_mb() -> float:
-    """The process's peak resident memory, MB: VmHWM of /proc/self/status (Linux; getrusage's figure would include
-    the parent's peak, inherited at fork), else getrusage's (macOS), else 0."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    try:
-        import resource
-
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / (1 << 20)  # bytes on macOS
-    except (ImportError, OSError):
-        return 0.0
 
 
 def _worker_name() -> str:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import logging
 import math
-import resource
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +22,7 @@ from geoloc.geo import LocalFrame
 from geoloc.geometry import wrap_angle_rad
 from geoloc.io.atomic import write_json_atomic, write_text_atomic
 from geoloc.io.generic_csv import write_measurements_csv
+from geoloc.memory import peak_rss_mb
 from geoloc.model.accumulation import noisy_relative_xy_yaw
 from geoloc.model.lifting import prepare_ground
 from geoloc.model.registration import PointSet, RegistrationResult, Registrator
@@ -98,7 +98,7 @@ class DriveRegistration:
             out["registration_frames_per_s"] = float(n / sum(r.elapsed_s for r in self.results))
             out["frames_per_s"] = float(n / self.elapsed_s) if self.elapsed_s > 0 else None
         out["skipped"] = len(self.skipped)
-        out["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        out["peak_memory_mb"] = peak_rss_mb()
         out.update(self.info)
         return out
 
