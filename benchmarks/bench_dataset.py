@@ -35,7 +35,7 @@ from geoloc.estimation.registry import estimator_names  # noqa: E402
 from geoloc.experiment import load_run_configs  # noqa: E402
 from geoloc.experiment.dataset import DatasetResult, dataset_tasks, format_summary, run_dataset  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
-from geoloc.sim.drive import load_simulation_config, simulate_drive  # noqa: E402
+from geoloc.sim.drive import ensure_drive  # noqa: E402
 
 STYLES = ("urban", "suburban", "rural")
 DRIVES = tuple((6601 + i, STYLES[i % 3]) for i in range(6))
@@ -61,11 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     for seed, style in DRIVES:
         root = work / "drives" / f"{style}_{seed}"
-        if not (root / "town.json").is_file():
-            keys = [f"seed={seed}", f"style={style}", f"duration_s={args.duration_s}", "render_every=10"]
-            keys.append("preview=false")
-            sim = load_simulation_config("sim/default.yaml", keys)
-            simulate_drive(root, sim)
+        ensure_drive(root, seed, style, args.duration_s, progress=True)
         drives.append(root)
     print(f"{len(drives)} drives ready in {time.perf_counter() - t0:.1f} s", flush=True)
 

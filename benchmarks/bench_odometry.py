@@ -34,7 +34,7 @@ from geoloc.geometry import inv_T, wrap_angle_rad  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.io.drive import open_drive  # noqa: E402
 from geoloc.odometry import LidarOdometryConfig, scan_odometry  # noqa: E402
-from geoloc.sim.drive import load_simulation_config, simulate_drive  # noqa: E402
+from geoloc.sim.drive import ensure_drive  # noqa: E402
 from geoloc.tracking import load_tracking_config  # noqa: E402
 from geoloc.types import RelativeMotion  # noqa: E402
 
@@ -110,11 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     for seed, style in towns:
         name = f"{style}_{seed}"
         root = Path(args.work) / name
-        if not (root / "town.json").is_file():
-            overrides = [f"seed={seed}", f"style={style}", f"duration_s={args.duration_s}", "render_every=10",
-                         "preview=false"]  # fmt: skip
-            sim = load_simulation_config("sim/default.yaml", overrides)
-            simulate_drive(root, sim)
+        ensure_drive(root, seed, style, args.duration_s, progress=True)
         rows[name] = {"style": style, "default": evaluate(root, cfg, args.init_sigma_m, seed),
                       "single_start_hessian": evaluate(root, peer, args.init_sigma_m, seed)}  # fmt: skip
     print(f"lidar odometry, 1 Hz frames, prediction off by {args.init_sigma_m} m (sigma) along the road")

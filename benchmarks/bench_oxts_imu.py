@@ -31,7 +31,7 @@ from geoloc.experiment.closed_loop import run_closed_loop  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.io.drive import open_drive  # noqa: E402
 from geoloc.model.registration import load_model  # noqa: E402
-from geoloc.sim.drive import load_simulation_config, simulate_drive  # noqa: E402
+from geoloc.sim.drive import ensure_drive  # noqa: E402
 
 DRIVES = "6501:urban,6502:suburban,6503:rural"
 SOURCES = ("imu_csv", "oxts")
@@ -55,10 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     for seed, style in towns:
         name = f"{style}_{seed}"
         root = Path(args.work) / name
-        if not (root / "town.json").is_file():
-            simulate_drive(root, load_simulation_config("sim/default.yaml", [
-                f"seed={seed}", f"style={style}", f"duration_s={args.duration_s}", "render_every=10",
-                "preview=false"]), progress=False)  # fmt: skip
+        ensure_drive(root, seed, style, args.duration_s)
         per_drive[name] = {"style": style}
         for source in SOURCES:
             drive = open_drive(root, imu_source=source)

@@ -38,7 +38,7 @@ from geoloc.geometry import wrap_angle_rad  # noqa: E402
 from geoloc.io.atomic import write_json_atomic  # noqa: E402
 from geoloc.io.drive import open_drive  # noqa: E402
 from geoloc.model.registration import load_model  # noqa: E402
-from geoloc.sim.drive import load_simulation_config, simulate_drive  # noqa: E402
+from geoloc.sim.drive import ensure_drive  # noqa: E402
 
 STYLES = ("urban", "suburban", "rural")
 DRIVES = ",".join(f"{6201 + i}:{STYLES[i % 3]}" for i in range(12)) + ",6103:rural"
@@ -94,11 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     for seed, style in towns:
         name = f"{style}_{seed}"
         t0 = time.perf_counter()
-        sim = load_simulation_config("sim/default.yaml", [f"seed={seed}", f"style={style}",
-                                     f"duration_s={args.duration_s}", "render_every=10", "preview=false"])  # fmt: skip
         root = Path(args.work) / name
-        if not (root / "town.json").is_file():
-            simulate_drive(root, sim, progress=args.progress)
+        ensure_drive(root, seed, style, args.duration_s, progress=args.progress)
         t_sim = time.perf_counter() - t0
         drive = open_drive(root)
         res = run_closed_loop(drive, model, TileSource(root / "aerial"), cfg, progress=args.progress)

@@ -115,19 +115,12 @@ def run_demo(
     from geoloc.aerial import TileSource
     from geoloc.io.drive import open_drive
     from geoloc.model.registration import load_model
-    from geoloc.sim.drive import load_simulation_config, simulate_drive
+    from geoloc.sim.drive import ensure_drive
 
     out = Path(out_dir)
     t0 = time.perf_counter()
-    sim_cfg = load_simulation_config(
-        "sim/default.yaml",
-        [f"seed={seed}", f"style={style}", f"duration_s={duration_s}", "render_every=10", "preview=false"],
-    )
     drive_dir = out / "drive"
-    if not (drive_dir / "town.json").is_file():
-        log.info("simulating a %s town (seed %d), %.0f s of driving, one rendered frame a second", style, seed,
-                 duration_s)  # fmt: skip
-        simulate_drive(drive_dir, sim_cfg, progress=progress)
+    ensure_drive(drive_dir, seed, style, duration_s, progress=progress)
     t_sim = time.perf_counter() - t0
     drive = open_drive(drive_dir)
     tiles = TileSource(drive_dir / "aerial")

@@ -55,6 +55,7 @@ __all__ = [
     "load_simulation_config",
     "plan_drive",
     "simulate_drive",
+    "ensure_drive",
     "compose_preview",
     "lidar_top_view",
 ]
@@ -364,6 +365,27 @@ def simulate_drive(out_dir: str | Path, cfg: SimulationConfig, progress: bool = 
     return SimulationResult(
         out_dir, cfg.sequence, len(t_rel_s), rendered, tuple(skipped), route.length_m, _driven_m(motion), town, motion
     )
+
+
+def ensure_drive(
+    out_dir: str | Path, seed: int, style: str, duration_s: float, progress: bool = False
+) -> SimulationConfig:
+    """The drive of town ``seed`` (``style``) at ``out_dir``, simulated with sim/default.yaml, ``duration_s`` of
+    driving and one rendered frame a second (no preview) unless it is already there (``town.json``, written last);
+    as the demo and the benchmarks make their drives.
+
+    Returns:
+        the simulation config.
+    """
+    cfg = load_simulation_config(
+        "sim/default.yaml",
+        [f"seed={seed}", f"style={style}", f"duration_s={duration_s}", "render_every=10", "preview=false"],
+    )
+    if not (Path(out_dir) / "town.json").is_file():
+        log.info("simulating a %s town (seed %d), %.0f s of driving, one rendered frame a second", style, seed,
+                 duration_s)  # fmt: skip
+        simulate_drive(out_dir, cfg, progress=progress)
+    return cfg
 
 
 _KITTI_FOLDER = {**PERSPECTIVE_CAMERAS, **FISHEYE_CAMERAS}
