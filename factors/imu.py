@@ -128,35 +128,35 @@ class ImuBuffer:
 @numba.njit(cache=True)
 def _midpoint_readings(
     t_s: np.ndarray,
-    acc: np.ndarray,
-    gyr: np.ndarray,
+    accel_mps2: np.ndarray,
+    gyro_radps: np.ndarray,
     cursor_s: float,
     held_t_s: float,
-    held_acc: np.ndarray,
-    held_gyr: np.ndarray,
+    held_accel_mps2: np.ndarray,
+    held_gyro_radps: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The pieces up to each sample: from the cursor (the first) or the previous sample, the reading at the piece's
     midpoint interpolated between the reading before (the held sample for the first) and the sample's.
 
     Args:
-        t_s: the samples' times, after the cursor, shape (m,); acc, gyr: their readings, shape (m, 3).
-        cursor_s: the time integrated up to; held_t_s, held_acc, held_gyr: the sample held there (at or before it).
+        t_s: the samples' times, after the cursor, shape (m,); accel_mps2, gyro_radps: their readings, (m, 3).
+        cursor_s: the time integrated up to; held_*: the sample held there (at or before it).
 
     Returns:
         (accelerations (m, 3), angular rates (m, 3), lengths (m,)) of the pieces.
     """
     m = len(t_s)
-    acc_out, gyr_out, dt = np.empty((m, 3)), np.empty((m, 3)), np.empty(m)
+    accel_out, gyro_out, dt_s = np.empty((m, 3)), np.empty((m, 3)), np.empty(m)
     for i in range(m):
         t_from = cursor_s if i == 0 else t_s[i - 1]
         t_held = held_t_s if i == 0 else t_s[i - 1]
-        dt[i] = t_s[i] - t_from
+        dt_s[i] = t_s[i] - t_from
         span = t_s[i] - t_held
         a = (0.5 * (t_from + t_s[i]) - t_held) / span if span > 0 else 1.0
         b = 1 - a
         for j in range(3):
-            acc_before = held_acc[j] if i == 0 else acc[i - 1, j]
-            gyr_before = held_gyr[j] if i == 0 else gyr[i - 1, j]
-            acc_out[i, j] = b * acc_before + a * acc[i, j]
-            gyr_out[i, j] = b * gyr_before + a * gyr[i, j]
-    return acc_out, gyr_out, dt
+            accel_before = held_accel_mps2[j] if i == 0 else accel_mps2[i - 1, j]
+            gyro_before = held_gyro_radps[j] if i == 0 else gyro_radps[i - 1, j]
+            accel_out[i, j] = b * accel_before + a * accel_mps2[i, j]
+            gyro_out[i, j] = b * gyro_before + a * gyro_radps[i, j]
+    return accel_out, gyro_out, dt_s
