@@ -150,6 +150,9 @@ def test_imu_gap_is_bridged(noisy_drive):
     assert sig[1][1] > 2 * sig[0][1] and sig[1][0] == pytest.approx(sig[0][0])
 
 
+PAPER = EkfConfig(tilt_from_gyro=False)  # the paper's planar inputs: gravity's leak left in the forward acceleration
+
+
 @pytest.fixture(scope="module")
 def five_minutes():
     """A 5-minute drive and the error of its noise-free IMU-only dead reckoning (the model's own, deterministic)."""
@@ -157,15 +160,51 @@ def five_minutes():
     return motion, _dead_reckoning_error(motion, simulate_imu(motion))
 
 
-def _dead_reckoning_error(motion, imu) -> np.ndarray:
-    causal, _ = run_estimator(ImuOnlyEkf(), imu, [], _initial(motion), 0.0, extra_epochs_t_s=[300.0])
+def _dead_reckoning_error(motion, imu, cfg: EkfConfig = PAPER) -> np.ndarray:
+    causal, _ = run_estimator(ImuOnlyEkf(cfg), imu, [], _initial(motion), 0.0, extra_epochs_t_s=[300.0])
     assert causal.t_s[-1] == motion.t_s[-1] == 300.0
     return causal.xy_yaw[-1, :2] - motion.position_world_m[-1, :2]
 
 
+def test_tilt_from_gyro_removes_gravitys_leak(five_minutes):
+    """Noise-free, the gyro-carried tilt leaves the planar model's 5-minute dead reckoning within metres (measured
+    0.46 m without the decay to the level, against 69.5 m with the leak left in the forward acceleration)."""
+    motion, leaky = five_minutes
+    imu = simulate_imu(motion)
+    carried = EkfConfig(tilt_from_gyro=True, tilt_level_time_s=None)
+    exact = np.linalg.norm(_dead_reckoning_error(motion, imu, carried))
+    assert np.linalg.norm(leaky) > 30.0
+    assert exact < 3.0
+
+
+def test_track_up_is_the_integrated_rotation():
+    """ctra_kernel.track_up carries R^T e_z as R_{k+1} = R_k Exp(omega dt) does (gtsam's Rot3.Expmap), and its decay
+    to the level takes a held tilt down by exp(-t / tau)."""
+    import gtsam
+
+    from geoloc.estimation import ctra_kernel
+    from geoloc.geometry import rpy_to_R
+
+    rng = np.random.default_rng(0)
+    w, dt = rng.normal(0.0, 0.3, (500, 3)), np.full(500, 0.01)
+    R = rpy_to_R(0.02, -0.03, 1.0)
+    expected = [R.T @ [0.0, 0.0, 1.0]]
+    for k in range(500):
+        R = R @ gtsam.Rot3.Expmap(w[k] * dt[k]).matrix()
+        expected.append(R.T @ [0.0, 0.0, 1.0])
+    up = ctra_kernel.track_up(expected[0], w, dt, 0.0)
+    np.testing.assert_allclose(up, np.array(expected), atol=1e-12)
+    tilt0 = 0.01
+    held = ctra_kernel.track_up(
+        np.array([math.sin(tilt0), 0.0, math.cos(tilt0)]), np.zeros((1000, 3)), dt[:1].repeat(1000), 0.1
+    )
+    assert math.asin(held[-1, 0]) == pytest.approx(tilt0 * math.exp(-1.0), rel=1e-2)
+
+
 @pytest.mark.parametrize("scale", [1.0, 10.0])  # 0.1x (ratio 0.10) is caught too; left out for time
 def test_dead_reckoning_drift_in_five_minutes(five_minutes, scale):
-    """IMU-only EKF for 5 min: tens to hundreds of metres, the noise's share as its figures predict (10x is caught).
+    """The paper's planar IMU-only EKF for 5 min: tens to hundreds of metres, the noise's share as its figures
+    predict (10x is caught).
 
     The planar model's own error (gravity leaking through the suspension pitch into the forward acceleration,
     ~70 m here) is that of the noise-free run; the rest is linear in the noise, with the covariance that
@@ -361,3 +400,29 @@ def test_the_compiled_update_equals_the_joseph_form_and_gates():
             np.testing.assert_allclose(P1, P_ref, rtol=1e-9, atol=1e-12 * np.abs(P).max())
             d2, ok, x2, P2 = ctra_kernel.measurement_update(x, P, z, R, 0.5 * d2)
             assert not ok and x2 is x and P2 is P
+
+
+def test_ekf_gravity_is_the_graphs():
+    """The EKF's gravity (its tilt compensation) and the factor graph's IMU preintegration take the same figure."""
+    from factors.config import GraphConfig
+
+    graph = load_config(GraphConfig, "estimators/graph.yaml")
+    assert load_config(EkfConfig, "estimators/ekf.yaml").gravity_mps2 == graph.imu.gravity_mps2
+
+
+def test_tilt_from_gyro_in_the_filter_follows_a_pitched_body():
+    """The tilt is carried across add_imu calls (each sample's from the one before): on a drive whose body pitches
+    with its accelerations, noise-free, IMU-only over 60 s given in half-second pieces, the carried tilt ends within
+    centimetres (measured 0.03-0.08 m on three drives) where the paper's inputs end 16-24 m off."""
+    motion = random_drive_motion(5, 60.0)
+    imu = simulate_imu(motion)
+    errs = {}
+    for tilt in (False, True):
+        ekf = ImuOnlyEkf(EkfConfig(tilt_from_gyro=tilt, tilt_level_time_s=None))
+        ekf.initialize(0.0, _initial(motion))
+        for t0 in np.arange(0.0, 60.0, 0.5):  # the IMU given in half-second pieces, as a loop gives it
+            keep = (imu.t_s >= t0) & (imu.t_s < t0 + 0.5)
+            ekf.add_imu(ImuSamples(imu.t_s[keep], imu.accel_mps2[keep], imu.gyro_radps[keep]))
+        est = ekf.step(60.0)
+        errs[tilt] = float(np.linalg.norm(est.T_world_body[:2, 3] - motion.position_world_m[-1, :2]))
+    assert errs[True] < 0.5 < errs[False], errs

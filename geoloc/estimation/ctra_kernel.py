@@ -1,9 +1,10 @@
 """The EKF's compiled kernels (numba; equations: docs/ekf.md): :func:`ctra_pieces` (the CTRA states and Jacobians
 of consecutive pieces, behind :func:`geoloc.estimation.ekf.ctra_step`), :func:`propagate` (one epoch's IMU pieces
-with the covariance and the transition accumulated in the same loop) and :func:`measurement_update` (the gated
-Joseph-form update by a planar pose). Python and numpy spent about 0.4 ms a step on these small products; compiled
-they take a few microseconds, which is what batch smoothing's gated start (an EKF run alongside) waits for on long
-drives.
+with the covariance and the transition accumulated in the same loop), :func:`measurement_update` (the gated
+Joseph-form update by a planar pose) and :func:`track_up` (the world's up direction seen from the body, carried by
+the gyroscope: what removes gravity from the forward acceleration). Python and numpy spent about 0.4 ms a step on
+these small products; compiled they take a few microseconds, which is what batch smoothing's gated start (an EKF
+run alongside) waits for on long drives.
 
 The products equal numpy's to rounding (tests/test_ekf.py), not bit for bit: their sums run in another order than
 BLAS's.
@@ -16,7 +17,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["propagate", "ctra_pieces", "measurement_update"]
+__all__ = ["propagate", "ctra_pieces", "measurement_update", "track_up"]
 
 _N = 6
 
@@ -269,3 +270,48 @@ def measurement_update(
             for m in range(d):
                 P_new[i, j] += KR[i, m] * K[j, m]
     return d2, True, x_new, P_new
+
+
+@numba.njit(cache=True)
+def track_up(up0: np.ndarray, gyro_body_radps: np.ndarray, dt_s: np.ndarray, level_rate_hz: float) -> np.ndarray:
+    """The world's up direction in the body frame, ``u = R_world_body^T e_z``, carried through a run of IMU samples
+    by the body's angular velocity (``du/dt = -omega x u``, each sample's rate held over its interval: ``u' =
+    Exp(-omega dt) u``, Rodrigues' formula), drawn towards the level (the body's own z) at ``level_rate_hz``
+    (``u' += level_rate_hz dt (e_z - u)``: a first-order decay of the tilt, which bounds the gyroscope's angle
+    random walk), renormalised.
+
+    Args:
+        up0: ``u`` at the first sample's time, shape (3,).
+        gyro_body_radps: angular velocity of the body in the body frame per sample, shape (K, 3).
+        dt_s: how long each sample's rate is held, shape (K,).
+        level_rate_hz: 1 / the decay's time constant (0: none).
+
+    Returns:
+        ``u`` at each sample's time (the first is ``up0``) and after the last interval, shape (K + 1, 3).
+    """
+    k_n = gyro_body_radps.shape[0]
+    out = np.empty((k_n + 1, 3))
+    u0, u1, u2 = up0[0], up0[1], up0[2]
+    out[0, 0], out[0, 1], out[0, 2] = u0, u1, u2
+    for k in range(k_n):
+        # rotate u about the axis omega by -|omega| dt
+        wx, wy, wz = gyro_body_radps[k, 0], gyro_body_radps[k, 1], gyro_body_radps[k, 2]
+        th = math.sqrt(wx * wx + wy * wy + wz * wz) * dt_s[k]
+        if th > 1e-12:
+            n = th / dt_s[k]
+            ax, ay, az = wx / n, wy / n, wz / n
+            c, s = math.cos(th), -math.sin(th)
+            dot = ax * u0 + ay * u1 + az * u2
+            cx, cy, cz = ay * u2 - az * u1, az * u0 - ax * u2, ax * u1 - ay * u0
+            u0, u1, u2 = (
+                u0 * c + cx * s + ax * dot * (1 - c),
+                u1 * c + cy * s + ay * dot * (1 - c),
+                u2 * c + cz * s + az * dot * (1 - c),
+            )
+        if th > 1e-12 or level_rate_hz > 0.0:
+            f = min(level_rate_hz * dt_s[k], 1.0)
+            u0, u1, u2 = u0 - f * u0, u1 - f * u1, u2 + f * (1.0 - u2)
+            norm = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+            u0, u1, u2 = u0 / norm, u1 / norm, u2 / norm
+        out[k + 1, 0], out[k + 1, 1], out[k + 1, 2] = u0, u1, u2
+    return out

@@ -4,8 +4,11 @@ acceleration, updated by planar pose measurements (z, R) behind a Mahalanobis ga
 State ``x = (x_m, y_m, yaw_rad, v_mps, b_w_radps, b_a_mps2)``: planar position and heading of the body, forward
 speed, and the biases of the two IMU inputs. Inputs per IMU interval of length ``T`` (zero-order hold of the
 sample at its start): ``w = w_z - b_w`` and ``a = a_x - b_a``, where ``w_z`` is the z component of the gyroscope
-rotated into the body frame and ``a_x`` the x component of the specific force rotated into the body frame
-(gravity's leak through pitch is not modelled, as in the paper; ``b_a`` absorbs its constant part). Over ``T``
+rotated into the body frame and ``a_x`` the x component of the specific force rotated into the body frame,
+gravity's leak through pitch included, as in the paper (``b_a`` absorbs its slow part). With ``tilt_from_gyro``,
+the leak is removed: ``a_x = f_x - g u_x``, with ``u`` the world's up direction in the body frame, carried from the
+initial pose's roll and pitch by the gyroscope (not the default: it needs a known initial tilt and gyroscopes
+whose x and y biases are small, docs/ekf.md, "Gravity through pitch"). Over ``T``
 (Svensson 2019, CTRA, in a form that is stable for ``w -> 0``)::
 
     yaw' = yaw + w T          v' = v + a T
@@ -47,7 +50,7 @@ class EkfConfig:
         gyro_noise_density_radps_rthz: yaw-rate input noise, (rad/s)/sqrt(Hz); above the sensor's own figure, since
             the model ignores the roll and pitch rates.
         accel_noise_density_mps2_rthz: forward-acceleration input noise, (m/s^2)/sqrt(Hz); above the sensor's own
-            figure, since the model ignores gravity's leak through pitch and the lever arm.
+            figure, since the model ignores the lever arm (and, without ``tilt_from_gyro``, gravity's leak).
         gyro_bias_rw_radps_rts: yaw-rate bias random walk, (rad/s)/sqrt(s).
         accel_bias_rw_mps2_rts: forward-acceleration bias random walk, (m/s^2)/sqrt(s).
         position_rw_m_rts: unmodelled motion (side slip), m/sqrt(s), on x and y.
@@ -68,6 +71,16 @@ class EkfConfig:
             (sigma), it is projected onto v >= 0 after each prediction, so that a car braking to a stop while no
             measurement comes does not drift backwards on the integrated deceleration's error (measured: 16 m
             over a 30 s outage with a stop). An unknown initial speed is left alone.
+        tilt_from_gyro: remove gravity from the forward acceleration with the body's tilt, carried from the
+            initial pose by the gyroscope (a nose 0.3 deg down on braking reads as 0.05 m/s^2 of acceleration;
+            a grade of 2 % as 0.2 m/s^2). A tilt wrong at the start (or drifting with the gyroscope's x and y
+            biases, which are not estimated) stays fixed in the world and turns with the heading into the forward
+            channel faster than ``b_a`` follows: on the real KITTI logs (a level start, gyro y bias about 1e-3
+            rad/s) it ruins the filter. False (default): the paper's.
+        tilt_level_time_s: the carried tilt decays towards the level with this time constant, which bounds the
+            gyroscope's angle random walk (and forgets a wrong start) at the cost of a long grade's leak coming
+            back over it. None: no decay.
+        gravity_mps2: magnitude of gravity (as configs/estimators/graph.yaml's ``imu.gravity_mps2``).
     """
 
     RANGES: ClassVar[dict[str, str]] = {
@@ -85,6 +98,8 @@ class EkfConfig:
         "max_gap_s": ">=0",
         "gap_yaw_rate_density_radps_rthz": ">0",
         "gap_accel_density_mps2_rthz": ">0",
+        "tilt_level_time_s": ">0",
+        "gravity_mps2": ">0",
     }
 
     gyro_noise_density_radps_rthz: float = 1.0e-2
@@ -103,6 +118,9 @@ class EkfConfig:
     gap_yaw_rate_density_radps_rthz: float = 0.2
     gap_accel_density_mps2_rthz: float = 1.0
     allow_reverse: bool = False
+    tilt_from_gyro: bool = False
+    tilt_level_time_s: float | None = 300.0
+    gravity_mps2: float = 9.81
 
 
 # ---------------------------------------------------------------- CTRA
@@ -146,6 +164,7 @@ class EkfEstimator(Estimator):
         R = np.eye(3) if T_body_imu is None else np.asarray(T_body_imu, np.float64)[:3, :3]
         self._gyro_row = R[2].copy()  # body z of the gyroscope: row 2 of R_body_imu
         self._accel_row = R[0].copy()  # body x of the specific force
+        self._R_body_imu = R.copy()
         self._gate = {d: chi2_quantile(self.cfg.gate_probability, d) for d in (2, 3)}
         c = self.cfg
         self._q_diag = np.array(
@@ -181,6 +200,10 @@ class EkfEstimator(Estimator):
         self._z_m = float(T[2, 3])
         self._t = float(t0_s)
         self._u: tuple[float, float] | None = None  # last IMU input (yaw rate, forward accel)
+        # the tilt (world up in the body frame) at the newest buffered sample, that sample's time and body rate
+        self._up = T[2, :3].copy()  # R_world_body^T e_z
+        self._up_t = float(t0_s)
+        self._up_rate: np.ndarray | None = None
         self._t_u = -math.inf  # its sample time
         self._buf_t = np.zeros(0)
         self._buf_u = np.zeros((0, 2))
@@ -212,9 +235,23 @@ class EkfEstimator(Estimator):
                 return
             samples = ImuSamples(t, samples.accel_mps2[keep], samples.gyro_radps[keep])
         u = np.stack([samples.gyro_radps @ self._gyro_row, samples.accel_mps2 @ self._accel_row], axis=1)
+        if self.cfg.tilt_from_gyro:
+            u[:, 1] -= self.cfg.gravity_mps2 * self._tilt(t, samples.gyro_radps @ self._R_body_imu.T)[:, 0]
         self._buf_t = np.concatenate([self._buf_t, t])
         self._buf_u = np.concatenate([self._buf_u, u])
         self.stats["imu_samples"] += len(t)
+
+    def _tilt(self, t_s: np.ndarray, gyro_body_radps: np.ndarray) -> np.ndarray:
+        """The world's up direction in the body frame at each new sample's time, shape (K, 3): carried from the
+        newest sample before them by the gyroscope, each rate held until the next sample but for at most
+        ``max_gap_s`` (the first sample's rate is held backwards to the start)."""
+        rates = np.concatenate([(gyro_body_radps[:1] if self._up_rate is None else self._up_rate[None]),
+                                gyro_body_radps[:-1]])  # fmt: skip
+        dt = np.minimum(np.diff(t_s, prepend=self._up_t), self.cfg.max_gap_s)
+        tau = self.cfg.tilt_level_time_s
+        up = ctra_kernel.track_up(self._up, np.ascontiguousarray(rates), dt, 0.0 if tau is None else 1.0 / tau)[1:]
+        self._up, self._up_t, self._up_rate = up[-1].copy(), float(t_s[-1]), gyro_body_radps[-1].copy()
+        return up
 
     def predict(self, t_s: float) -> StateEstimate:
         self._require_init()
