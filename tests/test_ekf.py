@@ -155,9 +155,11 @@ PAPER = EkfConfig(tilt_from_gyro=False)  # the paper's planar inputs: gravity's 
 
 @pytest.fixture(scope="module")
 def five_minutes():
-    """A 5-minute drive and the error of its noise-free IMU-only dead reckoning (the model's own, deterministic)."""
+    """A 5-minute drive, its noise-free IMU and the error of its IMU-only dead reckoning by the paper's inputs (the
+    model's own, deterministic)."""
     motion = random_drive_motion(12, 300.0)
-    return motion, _dead_reckoning_error(motion, simulate_imu(motion))
+    imu = simulate_imu(motion)
+    return motion, imu, _dead_reckoning_error(motion, imu)
 
 
 def _dead_reckoning_error(motion, imu, cfg: EkfConfig = PAPER) -> np.ndarray:
@@ -169,8 +171,7 @@ def _dead_reckoning_error(motion, imu, cfg: EkfConfig = PAPER) -> np.ndarray:
 def test_tilt_from_gyro_removes_gravitys_leak(five_minutes):
     """Noise-free, the gyro-carried tilt leaves the planar model's 5-minute dead reckoning within metres (measured
     0.46 m without the decay to the level, against 69.5 m with the leak left in the forward acceleration)."""
-    motion, leaky = five_minutes
-    imu = simulate_imu(motion)
+    motion, imu, leaky = five_minutes
     carried = EkfConfig(tilt_from_gyro=True, tilt_level_time_s=None)
     exact = np.linalg.norm(_dead_reckoning_error(motion, imu, carried))
     assert np.linalg.norm(leaky) > 30.0
@@ -194,11 +195,14 @@ def test_track_up_is_the_integrated_rotation():
         expected.append(R.T @ [0.0, 0.0, 1.0])
     up = ctra_kernel.track_up(expected[0], w, dt, 0.0)
     np.testing.assert_allclose(up, np.array(expected), atol=1e-12)
-    tilt0 = 0.01
+    tilt0_rad, level_rate_hz = 0.01, 0.1
     held = ctra_kernel.track_up(
-        np.array([math.sin(tilt0), 0.0, math.cos(tilt0)]), np.zeros((1000, 3)), dt[:1].repeat(1000), 0.1
+        np.array([math.sin(tilt0_rad), 0.0, math.cos(tilt0_rad)]),
+        np.zeros((1000, 3)),
+        np.full(1000, 0.01),
+        level_rate_hz,
     )
-    assert math.asin(held[-1, 0]) == pytest.approx(tilt0 * math.exp(-1.0), rel=1e-2)
+    assert math.asin(held[-1, 0]) == pytest.approx(tilt0_rad * math.exp(-10.0 * level_rate_hz), rel=1e-2)
 
 
 @pytest.mark.parametrize("scale", [1.0, 10.0])  # 0.1x (ratio 0.10) is caught too; left out for time
@@ -212,7 +216,7 @@ def test_dead_reckoning_drift_in_five_minutes(five_minutes, scale):
     (sigma ~115 m east, ~40 m north). Measured ratio 1.02 at the configured noise, 11.3 at 10x, 0.10 at 0.1x;
     the old window (median 10 to 1000 m) let both slips through (raw medians 316 m and 72 m).
     """
-    motion, model_error = five_minutes
+    motion, _, model_error = five_minutes
     noise = ImuNoiseConfig()
     cov = planar_drift_cov(motion, noise)
     imus = [simulate_imu(motion, None, scaled_noise(noise, scale), np.random.default_rng(s)) for s in range(3)]

@@ -273,7 +273,7 @@ def measurement_update(
 
 
 @numba.njit(cache=True)
-def track_up(up0: np.ndarray, gyro_body_radps: np.ndarray, dt_s: np.ndarray, level_rate_hz: float) -> np.ndarray:
+def track_up(up0_body: np.ndarray, gyro_body_radps: np.ndarray, dt_s: np.ndarray, level_rate_hz: float) -> np.ndarray:
     """The world's up direction in the body frame, ``u = R_world_body^T e_z``, carried through a run of IMU samples
     by the body's angular velocity (``du/dt = -omega x u``, each sample's rate held over its interval: ``u' =
     Exp(-omega dt) u``, Rodrigues' formula), drawn towards the level (the body's own z) at ``level_rate_hz``
@@ -281,7 +281,7 @@ def track_up(up0: np.ndarray, gyro_body_radps: np.ndarray, dt_s: np.ndarray, lev
     random walk), renormalised.
 
     Args:
-        up0: ``u`` at the first sample's time, shape (3,).
+        up0_body: ``u`` at the first sample's time, shape (3,).
         gyro_body_radps: angular velocity of the body in the body frame per sample, shape (K, 3).
         dt_s: how long each sample's rate is held, shape (K,).
         level_rate_hz: 1 / the decay's time constant (0: none).
@@ -291,15 +291,15 @@ def track_up(up0: np.ndarray, gyro_body_radps: np.ndarray, dt_s: np.ndarray, lev
     """
     k_n = gyro_body_radps.shape[0]
     out = np.empty((k_n + 1, 3))
-    u0, u1, u2 = up0[0], up0[1], up0[2]
+    u0, u1, u2 = up0_body[0], up0_body[1], up0_body[2]
     out[0, 0], out[0, 1], out[0, 2] = u0, u1, u2
     for k in range(k_n):
         # rotate u about the axis omega by -|omega| dt
         wx, wy, wz = gyro_body_radps[k, 0], gyro_body_radps[k, 1], gyro_body_radps[k, 2]
-        th = math.sqrt(wx * wx + wy * wy + wz * wz) * dt_s[k]
+        w_norm_radps = math.sqrt(wx * wx + wy * wy + wz * wz)
+        th = w_norm_radps * dt_s[k]
         if th > 1e-12:
-            n = th / dt_s[k]
-            ax, ay, az = wx / n, wy / n, wz / n
+            ax, ay, az = wx / w_norm_radps, wy / w_norm_radps, wz / w_norm_radps
             c, s = math.cos(th), -math.sin(th)
             dot = ax * u0 + ay * u1 + az * u2
             cx, cy, cz = ay * u2 - az * u1, az * u0 - ax * u2, ax * u1 - ay * u0

@@ -162,9 +162,7 @@ class EkfEstimator(Estimator):
     def __init__(self, cfg: EkfConfig | None = None, T_body_imu: np.ndarray | None = None):
         self.cfg = cfg or EkfConfig()
         R = np.eye(3) if T_body_imu is None else np.asarray(T_body_imu, np.float64)[:3, :3]
-        self._gyro_row = R[2].copy()  # body z of the gyroscope: row 2 of R_body_imu
-        self._accel_row = R[0].copy()  # body x of the specific force
-        self._R_body_imu = R.copy()
+        self._R_body_imu = R.copy()  # row 2: the body z of the gyroscope; row 0: the body x of the specific force
         self._gate = {d: chi2_quantile(self.cfg.gate_probability, d) for d in (2, 3)}
         c = self.cfg
         self._q_diag = np.array(
@@ -201,9 +199,9 @@ class EkfEstimator(Estimator):
         self._t = float(t0_s)
         self._u: tuple[float, float] | None = None  # last IMU input (yaw rate, forward accel)
         # the tilt (world up in the body frame) at the newest buffered sample, that sample's time and body rate
-        self._up = T[2, :3].copy()  # R_world_body^T e_z
-        self._up_t = float(t0_s)
-        self._up_rate: np.ndarray | None = None
+        self._up_body = T[2, :3].copy()  # R_world_body^T e_z
+        self._up_t_s = float(t0_s)
+        self._up_rate_body_radps: np.ndarray | None = None
         self._t_u = -math.inf  # its sample time
         self._buf_t = np.zeros(0)
         self._buf_u = np.zeros((0, 2))
@@ -234,9 +232,10 @@ class EkfEstimator(Estimator):
             if len(t) == 0:
                 return
             samples = ImuSamples(t, samples.accel_mps2[keep], samples.gyro_radps[keep])
-        u = np.stack([samples.gyro_radps @ self._gyro_row, samples.accel_mps2 @ self._accel_row], axis=1)
+        R = self._R_body_imu
+        u = np.stack([samples.gyro_radps @ R[2], samples.accel_mps2 @ R[0]], axis=1)
         if self.cfg.tilt_from_gyro:
-            u[:, 1] -= self.cfg.gravity_mps2 * self._tilt(t, samples.gyro_radps @ self._R_body_imu.T)[:, 0]
+            u[:, 1] -= self.cfg.gravity_mps2 * self._tilt(t, samples.gyro_radps @ R.T)[:, 0]
         self._buf_t = np.concatenate([self._buf_t, t])
         self._buf_u = np.concatenate([self._buf_u, u])
         self.stats["imu_samples"] += len(t)
@@ -245,12 +244,16 @@ class EkfEstimator(Estimator):
         """The world's up direction in the body frame at each new sample's time, shape (K, 3): carried from the
         newest sample before them by the gyroscope, each rate held until the next sample but for at most
         ``max_gap_s`` (the first sample's rate is held backwards to the start)."""
-        rates = np.concatenate([(gyro_body_radps[:1] if self._up_rate is None else self._up_rate[None]),
-                                gyro_body_radps[:-1]])  # fmt: skip
-        dt = np.minimum(np.diff(t_s, prepend=self._up_t), self.cfg.max_gap_s)
-        tau = self.cfg.tilt_level_time_s
-        up = ctra_kernel.track_up(self._up, np.ascontiguousarray(rates), dt, 0.0 if tau is None else 1.0 / tau)[1:]
-        self._up, self._up_t, self._up_rate = up[-1].copy(), float(t_s[-1]), gyro_body_radps[-1].copy()
+        held = gyro_body_radps[:1] if self._up_rate_body_radps is None else self._up_rate_body_radps[None]
+        rates = np.ascontiguousarray(np.concatenate([held, gyro_body_radps[:-1]]))
+        dt_s = np.minimum(np.diff(t_s, prepend=self._up_t_s), self.cfg.max_gap_s)
+        tau_s = self.cfg.tilt_level_time_s
+        up = ctra_kernel.track_up(self._up_body, rates, dt_s, 0.0 if tau_s is None else 1.0 / tau_s)[1:]
+        self._up_body, self._up_t_s, self._up_rate_body_radps = (
+            up[-1].copy(),
+            float(t_s[-1]),
+            gyro_body_radps[-1].copy(),
+        )
         return up
 
     def predict(self, t_s: float) -> StateEstimate:
