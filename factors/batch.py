@@ -156,6 +156,11 @@ class BatchSmoother(Estimator):
         if self._pending.offer(motion) and self._ekf is not None:
             self._ekf.add_motion(motion)
 
+    def relocalize(self, cov_xy_yaw: np.ndarray) -> None:
+        """Passed to the gated EKF that makes the initial values (the graph itself has no gate)."""
+        if self._ekf is not None:
+            self._ekf.relocalize(cov_xy_yaw)
+
     def step(self, t_s: float, measurement: PoseMeasurement | None = None) -> StateEstimate:
         t_s = float(t_s)
         if t_s <= self._t_s[-1]:

@@ -58,6 +58,7 @@ class Isam2Estimator(Estimator):
         self.update_cpu_times_s: list[float] = []  # CPU time of the process during each update (load-independent)
         self.rejected_t_s: list[float] = []  # measurements the gate left out
         self.resets_t_s: list[float] = []  # measurements the smoother was re-seeded at
+        self.relocalized_t_s: list[float] = []  # ... of those, the ones that ended the caller's loss of track
 
     # ------------------------------------------------------------------ interface
 
@@ -71,6 +72,7 @@ class Isam2Estimator(Estimator):
             "resets": len(self.resets_t_s),
             "rejected_t_s": list(self.rejected_t_s),
             "resets_t_s": list(self.resets_t_s),
+            "relocalized_t_s": list(self.relocalized_t_s),
         }
 
     def initialize(self, t0_s: float, initial: InitialState) -> None:
@@ -78,6 +80,7 @@ class Isam2Estimator(Estimator):
         self._gate_d2 = {d: chi2_quantile(self.cfg.isam2.gate_probability, d) for d in (2, 3)}
         self._recovering = False
         self._t_passing_since_s: float | None = None
+        self._widen_cov: np.ndarray | None = None  # (relocalize) widens the next gate's prior
         self._factorization = self.cfg.isam2.factorization
         graph, values, state = self._builder.initial(t0_s, initial)
         self._imu = ImuBuffer(self._builder.params, t0_s, self.cfg.graph.imu.max_gap_s)
@@ -88,7 +91,7 @@ class Isam2Estimator(Estimator):
         self._frozen: dict[int, StateEstimate] = {}
         self._causal: list[StateEstimate] = []
         self._t_accepted_s = float(t0_s)
-        self.rejected_t_s, self.resets_t_s = [], []
+        self.rejected_t_s, self.resets_t_s, self.relocalized_t_s = [], [], []
         self._pending = PendingMotion()  # anchor: the state index a relative motion may start at
         self.motions_added = 0
         self._update(graph, values, self._stamps(0, t0_s))
@@ -112,6 +115,12 @@ class Isam2Estimator(Estimator):
         cov = self._last_cov_xy_yaw + xy_yaw_cov_of_pose_cov(Q, R)
         cov[:2, :2] += dt**2 * self._last_cov_vel[:2, :2]
         return pred.to_state(None, cov)
+
+    def relocalize(self, cov_xy_yaw: np.ndarray) -> None:
+        """The next step's gate judges its measurement with the prediction's covariance widened by ``cov_xy_yaw``
+        (shape (3, 3)); a measurement that wider gate passes re-seeds the smoother at it (as a reset does).
+        Without the gate (``isam2.gate`` off) the graph's kernel decides, as for any measurement."""
+        self._widen_cov = np.asarray(cov_xy_yaw, np.float64).reshape(3, 3)
 
     def mark_motion_anchor(self) -> None:
         self._pending.mark(self._t_s[self._k], self._k)
@@ -146,28 +155,42 @@ class Isam2Estimator(Estimator):
         self._window.append(k)
         if measurement is not None and not gated:
             self._t_accepted_s = measurement.t_s
+        widen, self._widen_cov = self._widen_cov, None
         if gated:
             assert measurement is not None
-            self._gated_update(k, measurement, predicted.pose_world_body.z())
+            self._gated_update(k, measurement, predicted.pose_world_body.z(), widen)
         return self._read_current(k, None)
 
     # ------------------------------------------------------------------ gate
 
-    def _gated_update(self, k: int, m: PoseMeasurement, z_m: float) -> None:
+    def _gated_update(self, k: int, m: PoseMeasurement, z_m: float, widen_cov: np.ndarray | None = None) -> None:
         """The gate, as the EKF's: measurement ``m`` against state ``k`` as predicted by everything before it (its
         marginal, cross terms included). Accepted, it is added as a Gaussian factor (the gate is the outlier test:
         a kernel whitened by the measurement's own covariance would also discount good measurements whenever the
         prediction is much less certain than they are; docs/estimators.md, "Robustness"). Rejected, it is left
         out, unless nothing was accepted for ``reset_after_s``: then measurements are accepted until they have
-        passed the gate for ``recovered_after_s`` (recovery)."""
+        passed the gate for ``recovered_after_s`` (recovery). With ``widen_cov`` (:meth:`relocalize`), one that
+        passes the gate with the prediction's covariance widened by ``widen_cov`` re-seeds the smoother at it,
+        even where it passes the plain gate too: fused as a factor, a jump of metres against the window's small
+        marginals is explained by the velocity (a start 15 m off, found again: 5 m off a second later, 24 m
+        after four), while the re-seed cuts the IMU chain that led the estimate astray and keeps the velocity
+        and bias estimates under loose priors."""
         c = self.cfg.isam2
         d = 3 if m.has_yaw else 2
         pred = self._estimate_at(k)
         T = pred.pose_world_body.matrix()
         cov_pose = np.asarray(self._smoother.marginalCovariance(X(k)))
         P = xy_yaw_cov_of_pose_cov(cov_pose, T[:3, :3])[:d, :d]
-        d2 = mahalanobis2(m, xy_yaw_of_T(T), P + np.asarray(m.cov) * self.cfg.graph.measurement.cov_scale)
+        R = np.asarray(m.cov) * self.cfg.graph.measurement.cov_scale
+        d2 = mahalanobis2(m, xy_yaw_of_T(T), P + R)
         passed = d2 <= self._gate_d2[d]
+        if widen_cov is not None and mahalanobis2(m, xy_yaw_of_T(T), P + widen_cov[:d, :d] + R) <= self._gate_d2[d]:
+            log.info("iSAM2: re-seeded at the measurement at t=%.3f s that ended the loss of track", m.t_s)
+            self.resets_t_s.append(m.t_s)
+            self.relocalized_t_s.append(m.t_s)
+            self._t_accepted_s, self._t_passing_since_s, self._recovering = m.t_s, m.t_s, False
+            self._reseed_at(k, m, pred)
+            return
         if not passed:
             self._t_passing_since_s = None
         elif self._t_passing_since_s is None:

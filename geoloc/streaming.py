@@ -163,7 +163,10 @@ class StreamingTracker:
             self._growth = self._growth + (V * np.clip(w, 0.0, None)) @ V.T
         rec = self.registrar.register(frame, pred.xy_yaw, prior_cov, self.lost, self._odometry, self._growth)
         self.records.append(rec)
+        was_lost = self.lost
         m = self._book(t, frame, rec)
+        if was_lost and m is not None:  # the estimator judges it against the same widened prior as the search
+            self._driver.relocalize(self._wide_cov)
         scan = None
         if self._use_odometry:
             t1 = time.perf_counter()

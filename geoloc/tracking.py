@@ -79,6 +79,12 @@ class LostConfig:
         wide_search_radius_m: translations searched while lost, each axis.
         wide_n_rotations: rotation hypotheses while lost ...
         wide_max_rotation_deg: ... from -max to +max, evenly spaced.
+        wide_min_prominence: while lost, a registration's best score must stand at least this far above its
+            volume's median (the calibration's ``min_prominence`` holds for the normal search). The wide search
+            tries about 16 times as many translations and more rotations, and a false peak reaches a given
+            prominence more often: on development drives, wide registrations at priors off by up to 10 m that
+            were accepted but wrong by over 3 m had prominences of 0.30-0.37 in 11 of 16 cases, right ones
+            rarely under 0.4 (README, "Geo-tracking in the closed loop").
     """
 
     RANGES: ClassVar[dict[str, str]] = {
@@ -90,6 +96,7 @@ class LostConfig:
         "wide_search_radius_m": ">0",
         "wide_n_rotations": ">=1",
         "wide_max_rotation_deg": ">=0",
+        "wide_min_prominence": "[0, 2]",
     }
 
     max_position_sigma_m: float | None = None
@@ -100,6 +107,7 @@ class LostConfig:
     wide_search_radius_m: float = 24.0
     wide_n_rotations: int = 41
     wide_max_rotation_deg: float = 20.0
+    wide_min_prominence: float = 0.4
 
 
 @dataclass
@@ -430,6 +438,8 @@ class FrameRegistrar:
         status, reason = ("accepted" if c.accepted else "rejected"), c.reason
         if wide and c.accepted and not c.position_measured:  # lost, the crop may sit on another stretch of road
             status, reason = "rejected", "lost: measures the position in one direction only"
+        elif wide and c.accepted and c.prominence < self.cfg.lost.wide_min_prominence:
+            status, reason = "rejected", f"lost: prominence {c.prominence:.3f} below lost.wide_min_prominence"
         return RegistrationRecord(frame.t_s, frame.index, wide, prior, prior_cov, status, reason, c,
                                   time.perf_counter() - t0, len(past), fusion_scale)  # fmt: skip
 

@@ -430,3 +430,33 @@ def test_tilt_from_gyro_in_the_filter_follows_a_pitched_body():
         est = ekf.step(60.0)
         errs[tilt] = float(np.linalg.norm(est.T_world_body[:2, 3] - motion.position_world_m[-1, :2]))
     assert errs[True] < 0.5 < errs[False], errs
+
+
+def test_relocalize_widens_the_gate_for_one_measurement(noisy_drive):
+    """A filter 15 m off that claims 0.5 m gates out the measurement at the truth; told to relocalize with the
+    wide search's prior (sigma 8 m), it takes it, and only that one: the next far measurement is gated again."""
+    motion, imu, _ = noisy_drive
+    T0 = motion.T_world_body[0].copy()
+    T0[0, 3] += 15.0
+    init = InitialState(T0, np.diag([0.25, 0.25, 1e-4]), motion.velocity_world_mps[0], 0.1)
+    R = np.diag([0.3**2, 0.3**2, math.radians(0.5) ** 2])
+
+    def at(t_s, dx_m=0.0):
+        i = int(np.argmin(np.abs(motion.t_s - t_s)))
+        x, y, yaw = motion.poses().xy_yaw[i]
+        return PoseMeasurement(t_s, np.array([x + dx_m, y]), float(yaw), R), np.array([x, y])
+
+    errors = {}
+    for relocalize in (False, True):
+        ekf = EkfEstimator(EkfConfig(reset_after_s=0.0))
+        ekf.initialize(0.0, init)
+        ekf.add_imu(imu)
+        m, xy = at(1.0)
+        if relocalize:
+            ekf.relocalize(np.diag([8.0**2, 8.0**2, math.radians(6.7) ** 2]))
+        errors[relocalize] = float(np.linalg.norm(ekf.step(1.0, m).xy_yaw[:2] - xy))
+        far, _ = at(1.1, -15.0)
+        ekf.step(1.1, far)
+        assert ekf.stats["relocalized"] == int(relocalize)
+        assert ekf.stats["rejected"] == (1 if relocalize else 2)  # the far one always, the true one unless told
+    assert errors[False] > 14.0 and errors[True] < 0.5, errors

@@ -204,3 +204,27 @@ def test_genuine_indeterminant_system_is_survived(caplog):
     assert "switching to QR" in caplog.text
     assert len(causal) == len(case.measurements) + 1
     assert evaluate_trajectory(causal, case.ground_truth).ape_mean_m < 0.3
+
+
+def test_relocalize_reseeds_at_a_measurement_only_the_widened_gate_passes():
+    """15 m off while claiming 0.5 m, iSAM2 gates out the measurements at the truth (no reset: reset_after_s 0);
+    told to relocalize with the wide search's prior, it re-seeds at the next one and tracks from there."""
+    case = sim_case()
+    cfg = Isam2EstimatorConfig(graph=graph_config_for(case.noise), isam2=Isam2Config(lag_s=3.0, reset_after_s=0.0))
+    T0 = case.ground_truth.T_world_body[0].copy()
+    T0[0, 3] += 15.0
+    t0 = float(case.ground_truth.t_s[0])
+    errors = {}
+    for relocalize in (False, True):
+        est = Isam2Estimator(cfg)
+        est.initialize(t0, InitialState(T0, np.diag([0.25, 0.25, np.deg2rad(0.5) ** 2]), case.velocity0_world_mps, 0.1))
+        est.add_imu(case.imu)
+        for j, m in enumerate(case.measurements[:40]):
+            if relocalize and j == 10:
+                est.relocalize(np.diag([8.0**2, 8.0**2, np.deg2rad(6.7) ** 2]))
+            est.step(m.t_s, m)
+        errors[relocalize] = evaluate_trajectory(est.causal_trajectory(), case.ground_truth).ape_m[-1]
+        assert len(est.relocalized_t_s) == int(relocalize)
+        if relocalize:
+            assert est.relocalized_t_s == [case.measurements[10].t_s]
+    assert errors[False] > 10.0 and errors[True] < 1.0, errors

@@ -331,3 +331,65 @@ def test_the_lost_threshold_follows_the_search(sim_root, model):
     assert FrameRegistrar(model, narrow, drive, TileSource(sim_root / "aerial"), cfg).max_position_sigma_m == 2.0
     fixed = replace(cfg, lost=replace(cfg.lost, max_position_sigma_m=7.5))
     assert FrameRegistrar(model, model.cfg, drive, TileSource(sim_root / "aerial"), fixed).max_position_sigma_m == 7.5
+
+
+def test_a_wide_registration_must_stand_out_more(sim_root, model):
+    """While lost, a registration the calibration accepts is rejected when its prominence is under
+    lost.wide_min_prominence; the normal search keeps the calibration's threshold."""
+    from dataclasses import replace
+
+    drive = open_drive(sim_root)
+    gt = drive.ground_truth
+    frame = drive.frames[3]
+    i = gt.index_at(frame.t_s, 0.05)
+    prior = gt.xy_yaw[i] + np.array([3.0, -2.0, math.radians(2.0)])
+    cfg = load_tracking_config()
+    prior_cov = np.diag([8.0**2, 8.0**2, math.radians(6.7) ** 2])
+    status = {}
+    for threshold in (0.0, 2.0):
+        c = replace(cfg, lost=replace(cfg.lost, wide_min_prominence=threshold))
+        reg = FrameRegistrar(model, model.cfg, drive, TileSource(sim_root / "aerial"), c)
+        for wide in (True, False):
+            rec = reg.register(frame, prior, prior_cov, wide=wide)
+            status[threshold, wide] = (rec.status, rec.reason)
+    assert status[0.0, True][0] == "accepted" and status[0.0, False][0] == "accepted", status
+    assert status[2.0, True][0] == "rejected" and "wide_min_prominence" in status[2.0, True][1], status
+    assert status[2.0, False][0] == "accepted", status
+
+
+@pytest.mark.parametrize("estimator", ["ekf", "isam2"])
+def test_a_recovery_relocalizes_the_estimator(sim_root, estimator, monkeypatch):
+    """15 m off while claiming 0.7 m, without the estimators' own resets (and a lost threshold on sigma out of
+    reach): the registrations at the truth are rejected until the loop counts itself lost, and the wide search
+    accepts the next one. The estimator judges it against the same widened prior (Estimator.relocalize) and
+    takes it; without that, its own gate turns away the registration that ended the loss, and it stays 15 m off
+    while the loop counts itself found."""
+    from geoloc.estimation.driver import EpochDriver
+    from geoloc.estimation.registry import build, load_estimator_config
+
+    drive = open_drive(sim_root)
+    gt = drive.ground_truth
+    t0 = float(gt.t_s[0])
+    vel = (gt.T_world_body[1, :3, 3] - gt.T_world_body[0, :3, 3]) / (gt.t_s[1] - gt.t_s[0])
+    T0 = gt.T_world_body[0].copy()
+    T0[0, 3] += 15.0
+    initial = InitialState(T0, np.diag([0.5, 0.5, math.radians(1.0) ** 2]), vel, 0.05)
+    cfg = load_tracking_config(overrides=["odometry.enabled=false"])
+    frames = registration_frames(drive, t0, 1)
+    reset = "reset_after_s=0" if estimator == "ekf" else "isam2.reset_after_s=0"
+    est_cfg = load_estimator_config(estimator, overrides=[reset])
+    errors = {}
+    for relocalize in (True, False):
+        if not relocalize:
+            monkeypatch.setattr(EpochDriver, "relocalize", lambda self, cov: None)
+        est = build(estimator, est_cfg, drive.rig.T_body_imu)
+        registrar = _StubRegistrar(drive, cfg, lambda k: (0.0, 0.0))
+        registrar.max_position_sigma_m = 30.0
+        res = track(est, drive.imu, frames, registrar, initial, t0)
+        assert [e.kind for e in res.events][:2] == ["lost", "recovered"], res.events
+        assert "rejected in a row" in res.events[0].reason, res.events
+        t_found = res.events[1].t_s
+        after = (res.causal.t_s >= t_found) & (res.causal.t_s <= t_found + 4.0)
+        i = [gt.index_at(t, 0.05) for t in res.causal.t_s[after]]
+        errors[relocalize] = np.linalg.norm(res.causal.xy_yaw[after, :2] - gt.xy_yaw[i, :2], axis=1)
+    assert errors[True].max() < 1.0 and errors[False].max() > 10.0, errors

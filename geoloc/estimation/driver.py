@@ -129,6 +129,11 @@ class EpochDriver:
             self._feed(float(motion.t_to_s))
             self.estimator.add_motion(motion)
 
+    def relocalize(self, cov_xy_yaw: np.ndarray) -> None:
+        """The next step's measurement ends a loss of track: gated with the pose covariance widened by
+        ``cov_xy_yaw`` (:meth:`Estimator.relocalize`)."""
+        self.estimator.relocalize(np.asarray(cov_xy_yaw, np.float64))
+
     def mark_motion_anchor(self) -> None:
         """The epoch just stepped is where the next relative motion starts."""
         self.estimator.mark_motion_anchor()

@@ -216,7 +216,8 @@ class EkfEstimator(Estimator):
         self._P_xc = np.zeros((_N, 3))
         self._P_cc = np.zeros((3, 3))
         self._pending = PendingMotion()
-        self.stats.update(motions=0, motions_rejected=0)
+        self.stats.update(motions=0, motions_rejected=0, relocalized=0)
+        self._widen_cov: np.ndarray | None = None  # (relocalize) added to the pose covariance before the next update
         self._initialized = True
 
     def add_imu(self, samples: ImuSamples) -> None:
@@ -269,6 +270,12 @@ class EkfEstimator(Estimator):
         self._P_xc = self._P[:, :3].copy()
         self._P_cc = self._P[:3, :3].copy()
 
+    def relocalize(self, cov_xy_yaw: np.ndarray) -> None:
+        """Widens the pose covariance by ``cov_xy_yaw`` (shape (3, 3)) just before the next step's measurement
+        update (the gate included), as if the motion since the last epoch had that much more process noise."""
+        self._require_init()
+        self._widen_cov = np.asarray(cov_xy_yaw, np.float64).reshape(3, 3)
+
     def add_motion(self, motion: RelativeMotion) -> None:
         """A relative motion from the anchor epoch to the next :meth:`step`'s, applied in that step (before its
         pose measurement); ignored without an anchor at its start."""
@@ -294,7 +301,11 @@ class EkfEstimator(Estimator):
             self._clone = None
             self._pending.clear()
         if measurement is not None:
+            if self._widen_cov is not None:
+                self._P[:3, :3] += self._widen_cov
+                self.stats["relocalized"] += 1
             self._update(measurement)
+        self._widen_cov = None
         est = self._estimate(t_s, self._x, self._P)
         self._states.append(est)
         return est

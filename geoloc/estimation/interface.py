@@ -7,6 +7,7 @@ and any other time such as ground-truth frames or held-out epochs). Between epoc
     est.add_imu(samples)                   # IMU samples, any chunking, time-ordered
     state = est.predict(t_s)               # IMU-propagated state at t_s, nothing changed (centres a search)
     state = est.step(t_s, measurement)     # new epoch at t_s, measurement optional; returns the causal state
+    est.relocalize(cov_xy_yaw)             # (lost) the next step's measurement is gated with a widened prior
     est.mark_motion_anchor()               # (measures_motion) a relative motion may start at this epoch ...
     est.add_motion(motion)                 # ... and end at the next step's epoch (lidar odometry)
     traj = est.causal_trajectory()         # what was known at each epoch when it happened
@@ -146,6 +147,13 @@ class Estimator(abc.ABC):
         """JSON-ready statistics of the run so far (update times, rejections, solver iterations). Keys shared by
         the estimators that gate: ``rejected`` and ``resets`` (counts), ``rejected_t_s``."""
         return {}
+
+    def relocalize(self, cov_xy_yaw: np.ndarray) -> None:  # noqa: B027 (an optional hook, a no-op by default)
+        """The caller lost track and a wide search found the vehicle again: the next :meth:`step`'s measurement
+        is judged against the prediction with its (x, y, yaw) covariance widened by ``cov_xy_yaw`` (world frame,
+        shape (3, 3); the wide search's prior), so that a prediction gone wrong under a small covariance (the
+        loss the caller's consistency checks revealed) does not gate out the registration that found the
+        vehicle. Estimators without a gate ignore it."""
 
     def mark_motion_anchor(self) -> None:
         """The epoch just stepped is where the next relative motion (:meth:`add_motion`) starts."""
