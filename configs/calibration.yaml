@@ -3,6 +3,7 @@
 #   python benchmarks/bench_calibration.py --fit
 sharpness: 100.0
 cov_scale: 0.221
+floor_scale: 1.0              # the grid's resolution (mpp^2/12 per axis, the rotation step's width^2/12) times this
 unmeasured_spread: 0.25       # a direction spreading over more than this share of a uniform draw is not measured
 rival_ratio: 0.1              # a second mode at least this likely (and rival_distance_m away) is not measured
 rival_distance_m: 2.0

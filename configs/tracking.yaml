@@ -17,7 +17,8 @@ lost:
   wide_search_radius_m: 24.0    # while lost: translations searched, each axis
   wide_n_rotations: 41          # ... and rotations, evenly spaced over +-wide_max_rotation_deg
   wide_max_rotation_deg: 20.0
-  wide_min_prominence: 0.4      # ... and a registration must stand out more than the normal search's 0.3 (README)
+  wide_min_prominence: null     # ... and how far its best score stands above the median; null: the calibration's
+  relocalize: false             # true: the recovering registration judged against the wide search's prior (README)
 odometry:                       # lidar odometry between consecutive registered frames (schema:
   enabled: true                 # geoloc.odometry.LidarOdometryConfig): relative motions for the EKF, iSAM2, batch
   min_range_m: 3.0

@@ -52,6 +52,9 @@ class CalibrationConfig:
         sharpness: ``gamma`` of ``L ~ (S + 1)^gamma``: 1 is the paper's; larger trusts the peak more. Fitted on
             validation towns (``benchmarks/bench_calibration.py --fit``).
         cov_scale: ``cov(L)`` is multiplied by this before the grid's resolution is added (1: as it is).
+        floor_scale: the grid's resolution (a uniform error over one cell per axis and over the peak's rotation
+            step, ``mpp^2 / 12`` and ``width^2 / 12``) is multiplied by this before it is added (1: as it is; 0:
+            no floor).
         unmeasured_spread: a direction is not measured when the likelihood's variance along it exceeds this
             share of a uniform draw's over the search (1: as flat as no measurement at all).
         rival_ratio: a local maximum of ``L`` whose likelihood is at least this share of the mode's is a rival
@@ -73,6 +76,7 @@ class CalibrationConfig:
     RANGES: ClassVar[dict[str, str]] = {
         "sharpness": ">0",
         "cov_scale": ">0",
+        "floor_scale": ">=0",
         "unmeasured_spread": "(0, 1]",
         "rival_ratio": "(0, 1]",
         "rival_distance_m": ">0",
@@ -85,6 +89,7 @@ class CalibrationConfig:
     # for the shipped model (benchmarks/bench_calibration.py --fit); the paper's is sharpness 1, cov_scale 1
     sharpness: float = 100.0
     cov_scale: float = 0.221
+    floor_scale: float = 1.0
     unmeasured_spread: float = 0.25
     rival_ratio: float = 0.1
     rival_distance_m: float = 2.0
@@ -296,7 +301,7 @@ def calibrate_volume(
     # R: the scaled likelihood spread, then the grid's resolution at the peak's rotation step, then the
     # directions the frame does not measure
     r_best = int(np.unravel_index(flat, scores.shape)[0])
-    floor = np.array([mpp**2 / 12.0, mpp**2 / 12.0, widths[r_best] ** 2 / 12.0])
+    floor = cfg.floor_scale * np.array([mpp**2 / 12.0, mpp**2 / 12.0, widths[r_best] ** 2 / 12.0])
     ceiling = _search_ceiling(rotations_deg, D, mpp)
     rivals = _rivals(log_l, h, z_l, cfg)
     info, n_unmeasured, measured = _measured_information(

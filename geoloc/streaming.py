@@ -165,7 +165,9 @@ class StreamingTracker:
         self.records.append(rec)
         was_lost = self.lost
         m = self._book(t, frame, rec)
-        if was_lost and m is not None:  # the estimator judges it against the same widened prior as the search
+        if (
+            was_lost and m is not None and self._lost_cfg.relocalize
+        ):  # the estimator judges it against the same widened prior as the search
             self._driver.relocalize(self._wide_cov)
         scan = None
         if self._use_odometry:

@@ -79,12 +79,18 @@ class LostConfig:
         wide_search_radius_m: translations searched while lost, each axis.
         wide_n_rotations: rotation hypotheses while lost ...
         wide_max_rotation_deg: ... from -max to +max, evenly spaced.
+        relocalize: hand the registration that ends a loss of track to the estimator with the wide search's
+            widening (:meth:`~geoloc.estimation.interface.Estimator.relocalize`), so that its own gate judges it
+            against the prior the search used. False (default): against the estimator's own covariance. Measured
+            (README, "What moves the causal estimators on rural roads"): it rescues drives whose estimator is lost
+            with a small covariance, and it breaks drives whose estimator was right while the wide search
+            accepted a look-alike stretch (held-out rural_6103, with ``wide_min_prominence`` 0.4: EKF 0.35 -> 4.54 m,
+            online iSAM2 0.54 -> 38.5 m).
         wide_min_prominence: while lost, a registration's best score must stand at least this far above its
-            volume's median (the calibration's ``min_prominence`` holds for the normal search). The wide search
-            tries about 16 times as many translations and more rotations, and a false peak reaches a given
-            prominence more often: on development drives, wide registrations at priors off by up to 10 m that
-            were accepted but wrong by over 3 m had prominences of 0.30-0.37 in 11 of 16 cases, right ones
-            rarely under 0.4 (README, "Geo-tracking in the closed loop").
+            volume's median; None (default): the calibration's ``min_prominence``, as for the normal search. The
+            wide search tries about 16 times as many translations, and a false peak reaches a given prominence
+            more often (docs/tracking.md: 0.4 turned away 11 of 16 wrong wide registrations on development
+            drives, and 2 of 938 right ones); 0.4 was measured in the loop only together with ``relocalize``.
     """
 
     RANGES: ClassVar[dict[str, str]] = {
@@ -107,7 +113,8 @@ class LostConfig:
     wide_search_radius_m: float = 24.0
     wide_n_rotations: int = 41
     wide_max_rotation_deg: float = 20.0
-    wide_min_prominence: float = 0.4
+    relocalize: bool = False
+    wide_min_prominence: float | None = None
 
 
 @dataclass
@@ -438,7 +445,7 @@ class FrameRegistrar:
         status, reason = ("accepted" if c.accepted else "rejected"), c.reason
         if wide and c.accepted and not c.position_measured:  # lost, the crop may sit on another stretch of road
             status, reason = "rejected", "lost: measures the position in one direction only"
-        elif wide and c.accepted and c.prominence < self.cfg.lost.wide_min_prominence:
+        elif wide and c.accepted and c.prominence < (self.cfg.lost.wide_min_prominence or 0.0):
             status, reason = "rejected", f"lost: prominence {c.prominence:.3f} below lost.wide_min_prominence"
         return RegistrationRecord(frame.t_s, frame.index, wide, prior, prior_cov, status, reason, c,
                                   time.perf_counter() - t0, len(past), fusion_scale)  # fmt: skip

@@ -184,6 +184,9 @@ def test_floor_per_rotation_step_after_the_scale():
                                    replace(PAPER, sharpness=150.0, cov_scale=scale))  # fmt: skip
             np.testing.assert_allclose(np.diag(out.cov), [MPP**2 / 12, MPP**2 / 12, widths[r] ** 2 / 12], rtol=1e-3)
             assert np.linalg.eigvalsh(out.cov).min() > 0
+        half = calibrate_volume(spike, np.ones_like(spike, bool), rot, MPP, np.zeros(3), np.eye(3),
+                                replace(PAPER, sharpness=150.0, floor_scale=0.5))  # fmt: skip
+        np.testing.assert_allclose(np.diag(half.cov), [MPP**2 / 24, MPP**2 / 24, widths[r] ** 2 / 24], rtol=1e-3)
 
 
 def test_invalid_hypotheses_and_bad_prior():

@@ -358,13 +358,15 @@ def test_a_wide_registration_must_stand_out_more(sim_root, model):
 
 
 @pytest.mark.parametrize("estimator", ["ekf", "isam2"])
-def test_a_recovery_relocalizes_the_estimator(sim_root, estimator, monkeypatch):
-    """15 m off while claiming 0.7 m, without the estimators' own resets (and a lost threshold on sigma out of
-    reach): the registrations at the truth are rejected until the loop counts itself lost, and the wide search
-    accepts the next one. The estimator judges it against the same widened prior (Estimator.relocalize) and
-    takes it; without that, its own gate turns away the registration that ended the loss, and it stays 15 m off
-    while the loop counts itself found."""
-    from geoloc.estimation.driver import EpochDriver
+def test_a_recovery_relocalizes_the_estimator(sim_root, estimator):
+    """lost.relocalize: 15 m off while claiming 0.7 m, without the estimators' own resets (and a lost threshold
+    on sigma out of reach): the registrations at the truth are rejected until the loop counts itself lost, and
+    the wide search accepts the next one. The estimator judges it against the same widened prior
+    (Estimator.relocalize) and takes it; without that (the default), its own gate turns away the registration that
+    ended the loss, and it stays off (or, fused against small marginals, leaves the truth again) while the loop
+    counts itself found."""
+    from dataclasses import replace
+
     from geoloc.estimation.registry import build, load_estimator_config
 
     drive = open_drive(sim_root)
@@ -374,14 +376,14 @@ def test_a_recovery_relocalizes_the_estimator(sim_root, estimator, monkeypatch):
     T0 = gt.T_world_body[0].copy()
     T0[0, 3] += 15.0
     initial = InitialState(T0, np.diag([0.5, 0.5, math.radians(1.0) ** 2]), vel, 0.05)
-    cfg = load_tracking_config(overrides=["odometry.enabled=false"])
+    cfg = load_tracking_config(overrides=["odometry.enabled=false", "lost.relocalize=true"])
     frames = registration_frames(drive, t0, 1)
     reset = "reset_after_s=0" if estimator == "ekf" else "isam2.reset_after_s=0"
     est_cfg = load_estimator_config(estimator, overrides=[reset])
     errors = {}
     for relocalize in (True, False):
         if not relocalize:
-            monkeypatch.setattr(EpochDriver, "relocalize", lambda self, cov: None)
+            cfg = replace(cfg, lost=replace(cfg.lost, relocalize=False))
         est = build(estimator, est_cfg, drive.rig.T_body_imu)
         registrar = _StubRegistrar(drive, cfg, lambda k: (0.0, 0.0))
         registrar.max_position_sigma_m = 30.0
