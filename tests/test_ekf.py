@@ -460,3 +460,38 @@ def test_relocalize_widens_the_gate_for_one_measurement(noisy_drive):
         assert ekf.stats["relocalized"] == int(relocalize)
         assert ekf.stats["rejected"] == (1 if relocalize else 2)  # the far one always, the true one unless told
     assert errors[False] > 14.0 and errors[True] < 0.5, errors
+
+
+def test_registrations_across_the_road_alone_do_not_hold_off_the_reset(noisy_drive):
+    """15 m off along x while claiming 0.5 m, fed registrations that measure only y (a uniform road along x)
+    and accepted, then one at the truth that measures both: with reset_max_sigma_m the across-only ones do not
+    restart the reset clock, and the full one re-initialises the filter; without, the filter stays 15 m off."""
+    motion, imu, _ = noisy_drive
+    T0 = motion.T_world_body[0].copy()
+    T0[0, 3] += 15.0
+    init = InitialState(T0, np.diag([0.25, 0.25, 1e-4]), motion.velocity_world_mps[0], 0.1)
+    truth = motion.poses()
+    errors = {}
+    for s_max in (None, 10.0):
+        ekf = EkfEstimator(EkfConfig(reset_after_s=3.0, reset_max_sigma_m=s_max))
+        ekf.initialize(0.0, init)
+        ekf.add_imu(imu)
+        for k in range(1, 61):
+            t = 0.1 * k
+            i = int(np.argmin(np.abs(truth.t_s - t)))
+            x, y, yaw = truth.xy_yaw[i]
+            c, s = math.cos(yaw), math.sin(yaw)
+            Rot = np.array([[c, -s], [s, c]])
+            cov = np.eye(3) * math.radians(0.5) ** 2
+            if k < 60:  # across the road only (the road along the body's x axis), at the filter's along-road place
+                cov[:2, :2] = Rot @ np.diag([700.0**2, 0.3**2]) @ Rot.T
+                xy = ekf.predict(t).xy_yaw[:2]
+                along = np.array([c, s])
+                z = np.array([x, y]) + along * (along @ (xy - np.array([x, y])))
+            else:
+                cov[:2, :2] = np.diag([0.3**2, 0.3**2])
+                z = np.array([x, y])
+            out = ekf.step(t, PoseMeasurement(t, z, float(yaw), cov))
+        errors[s_max] = float(np.linalg.norm(out.xy_yaw[:2] - truth.xy_yaw[i, :2]))
+        assert ekf.stats["resets"] == (0 if s_max is None else 1)
+    assert errors[None] > 10.0 and errors[10.0] < 1.0, errors

@@ -13,6 +13,7 @@ accel_bias_sigma_mps2: 0.05              # initial forward-acceleration bias sig
 gate: true                               # Mahalanobis gate on measurements
 gate_probability: 0.9999                 # chi-square quantile (3 dof for x, y, yaw; 2 for x, y)
 reset_after_s: 5.0                       # a rejected measurement after 5 s without an accepted one re-initialises
+reset_max_sigma_m: null                  # m: only measurements this sure in every direction count as accepted there
 max_gap_s: 0.5                           # an IMU sample is held at most this long, then bridged
 gap_yaw_rate_density_radps_rthz: 0.2     # (rad/s)/sqrt(Hz), unknown yaw rate while bridging
 gap_accel_density_mps2_rthz: 1.0         # (m/s^2)/sqrt(Hz), unknown acceleration while bridging

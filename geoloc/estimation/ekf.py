@@ -62,6 +62,10 @@ class EkfConfig:
         gate_probability: that quantile's probability (per degrees of freedom: 3 for x, y, yaw; 2 for x, y).
         reset_after_s: a measurement rejected when none was accepted for longer than this re-initialises
             position (and yaw) from itself, covariance R: a filter lost beyond its own gate recovers. 0 disables.
+        reset_max_sigma_m: only accepted measurements that measure the position in every direction to this sigma
+            (m) restart ``reset_after_s``'s clock; None (default): every accepted measurement. Registrations along
+            a uniform road measure only across it (a sigma of hundreds of metres along it): accepted, they keep a
+            filter that is metres off along the road from ever resetting.
         max_gap_s: an IMU sample's input is held for at most this long; beyond it (an IMU gap) the filter
             bridges with zero inputs (constant speed and heading) and the gap noise densities below
             (docs/ekf.md, "Gaps").
@@ -95,6 +99,7 @@ class EkfConfig:
         "accel_bias_sigma_mps2": ">=0",
         "gate_probability": "(0, 1)",
         "reset_after_s": ">=0",
+        "reset_max_sigma_m": ">0",
         "max_gap_s": ">=0",
         "gap_yaw_rate_density_radps_rthz": ">0",
         "gap_accel_density_mps2_rthz": ">0",
@@ -114,6 +119,7 @@ class EkfConfig:
     gate: bool = True
     gate_probability: float = 0.9999
     reset_after_s: float = 5.0
+    reset_max_sigma_m: float | None = None
     max_gap_s: float = 0.5
     gap_yaw_rate_density_radps_rthz: float = 0.2
     gap_accel_density_mps2_rthz: float = 1.0
@@ -377,7 +383,9 @@ class EkfEstimator(Estimator):
             if 0 < self.cfg.reset_after_s < m.t_s - self._t_accepted:
                 self._reset_to(m)
             return
-        self._t_accepted = m.t_s
+        s_max = self.cfg.reset_max_sigma_m
+        if s_max is None or np.linalg.eigvalsh(cov_z[:2, :2])[-1] <= s_max**2:
+            self._t_accepted = m.t_s
         self._x, self._P = x, P
         self.stats["updates"] += 1
 
