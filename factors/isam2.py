@@ -181,10 +181,10 @@ class Isam2Estimator(Estimator):
         T = pred.pose_world_body.matrix()
         cov_pose = np.asarray(self._smoother.marginalCovariance(X(k)))
         P = xy_yaw_cov_of_pose_cov(cov_pose, T[:3, :3])[:d, :d]
-        R = np.asarray(m.cov) * self.cfg.graph.measurement.cov_scale
-        d2 = mahalanobis2(m, xy_yaw_of_T(T), P + R)
+        xy_yaw, R = xy_yaw_of_T(T), np.asarray(m.cov) * self.cfg.graph.measurement.cov_scale
+        d2 = mahalanobis2(m, xy_yaw, P + R)
         passed = d2 <= self._gate_d2[d]
-        if widen_cov is not None and mahalanobis2(m, xy_yaw_of_T(T), P + widen_cov[:d, :d] + R) <= self._gate_d2[d]:
+        if widen_cov is not None and mahalanobis2(m, xy_yaw, P + widen_cov[:d, :d] + R) <= self._gate_d2[d]:
             log.info("iSAM2: re-seeded at the measurement at t=%.3f s that ended the loss of track", m.t_s)
             self.resets_t_s.append(m.t_s)
             self.relocalized_t_s.append(m.t_s)

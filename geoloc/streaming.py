@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from geoloc.estimation.driver import EpochDriver
-from geoloc.estimation.gating import chi2_quantile
+from geoloc.estimation.gating import chi2_quantile, position_sigma_m
 from geoloc.estimation.interface import Estimator, InitialState, StateEstimate
 from geoloc.geometry import compose_xy_yaw, inv_T, relative_xy_yaw
 from geoloc.io.geo_outputs import geo_rows
@@ -72,11 +72,6 @@ class TrackOutput:
     registration: RegistrationRecord | None
     lost: bool
     latency_s: float
-
-
-def _position_sigma_m(cov_xy_yaw: np.ndarray) -> float:
-    w = np.linalg.eigvalsh(0.5 * (cov_xy_yaw[:2, :2] + cov_xy_yaw[:2, :2].T))
-    return float(math.sqrt(max(float(w.max()), 0.0)))
 
 
 class StreamingTracker:
@@ -165,10 +160,8 @@ class StreamingTracker:
         self.records.append(rec)
         was_lost = self.lost
         m = self._book(t, frame, rec)
-        if (
-            was_lost and m is not None and self._lost_cfg.relocalize
-        ):  # the estimator judges it against the same widened prior as the search
-            self._driver.relocalize(self._wide_cov)
+        if was_lost and m is not None and self._lost_cfg.relocalize:
+            self._driver.relocalize(self._wide_cov)  # judged against the same widened prior as the search
         scan = None
         if self._use_odometry:
             t1 = time.perf_counter()
@@ -196,7 +189,7 @@ class StreamingTracker:
 
     def _check_lost(self, t: float, pred: StateEstimate) -> None:
         cfg = self._lost_cfg
-        sigma_m = _position_sigma_m(pred.cov_xy_yaw)
+        sigma_m = position_sigma_m(pred.cov_xy_yaw)
         why = None
         if sigma_m > self._max_sigma_m:
             why = f"position sigma {sigma_m:.1f} m"

@@ -443,9 +443,10 @@ class FrameRegistrar:
                              extra_cov=rel_cov if past else None)  # fmt: skip
         fusion_scale = float(1 + len(past)) if past and self.cfg.shared_frames_once else 1.0
         status, reason = ("accepted" if c.accepted else "rejected"), c.reason
+        min_prominence = self.cfg.lost.wide_min_prominence  # None: the calibration's, already applied
         if wide and c.accepted and not c.position_measured:  # lost, the crop may sit on another stretch of road
             status, reason = "rejected", "lost: measures the position in one direction only"
-        elif wide and c.accepted and c.prominence < (self.cfg.lost.wide_min_prominence or 0.0):
+        elif wide and c.accepted and min_prominence is not None and c.prominence < min_prominence:
             status, reason = "rejected", f"lost: prominence {c.prominence:.3f} below lost.wide_min_prominence"
         return RegistrationRecord(frame.t_s, frame.index, wide, prior, prior_cov, status, reason, c,
                                   time.perf_counter() - t0, len(past), fusion_scale)  # fmt: skip

@@ -28,7 +28,7 @@ from typing import ClassVar
 import numpy as np
 
 from geoloc.estimation import ctra_kernel
-from geoloc.estimation.gating import chi2_quantile
+from geoloc.estimation.gating import chi2_quantile, position_sigma_m
 from geoloc.estimation.interface import Estimator, InitialState, PendingMotion, StateEstimate, Trajectory
 from geoloc.estimation.registry import EstimatorSpec
 from geoloc.geometry import T_from_xy_yaw, wrap_angle_rad, yaw_of_R
@@ -384,7 +384,7 @@ class EkfEstimator(Estimator):
                 self._reset_to(m)
             return
         s_max = self.cfg.reset_max_sigma_m
-        if s_max is None or np.linalg.eigvalsh(cov_z[:2, :2])[-1] <= s_max**2:
+        if s_max is None or position_sigma_m(cov_z) <= s_max:
             self._t_accepted = m.t_s
         self._x, self._P = x, P
         self.stats["updates"] += 1

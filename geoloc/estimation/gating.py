@@ -14,7 +14,7 @@ import numpy as np
 from geoloc.geometry import wrap_angle_rad
 from geoloc.types import PoseMeasurement
 
-__all__ = ["chi2_quantile", "innovation", "innovations", "mahalanobis2", "mahalanobis2_many"]
+__all__ = ["chi2_quantile", "innovation", "innovations", "mahalanobis2", "mahalanobis2_many", "position_sigma_m"]
 
 
 def innovation(m: PoseMeasurement, xy_yaw: np.ndarray) -> np.ndarray:
@@ -58,6 +58,14 @@ def mahalanobis2_many(z: np.ndarray, xy_yaw: np.ndarray, cov: np.ndarray) -> np.
     """
     y = innovations(z, xy_yaw)
     return np.einsum("ki,ki->k", y, np.linalg.solve(cov, y[:, :, None])[:, :, 0])
+
+
+def position_sigma_m(cov_xy_yaw: np.ndarray) -> float:
+    """The largest position sigma of an (x_m, y_m[, yaw_rad]) covariance, shape (d, d): the square root of its
+    position block's largest eigenvalue (huge in a direction a registration does not measure)."""
+    c = np.asarray(cov_xy_yaw, np.float64)[:2, :2]
+    w = np.linalg.eigvalsh(0.5 * (c + c.T))
+    return float(math.sqrt(max(float(w[-1]), 0.0)))
 
 
 def _chi2_cdf(x: float, dof: int) -> float:
